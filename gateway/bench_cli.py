@@ -1,0 +1,92 @@
+"""``npc bench [NAME] [--json]``: the project's benchmarks, each owned by its module.
+
+Every benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> dict`` of
+figures (plain numbers and strings). ``npc bench NAME --json`` prints the figures as a
+JSON object on its last line; ``npc bench`` with no name runs every benchmark present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import platform
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from gateway.errors import ConfigError
+
+# name -> module owning it (modules absent from this checkout are skipped)
+BENCHMARKS: dict[str, str] = {
+    "decode": "gateway.bench_decode",
+    "record": "replay.bench_record",
+    "replay": "replay.bench_replay",
+    "plan": "gateway.bench_plan",
+    "tsc1": "gateway.bench_tsc1",
+}
+
+
+def _load(name: str) -> Any | None:
+    module_name = BENCHMARKS[name]
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name == module_name:
+            return None
+        raise
+
+
+def machine_name() -> str:
+    return f"{platform.machine()} {platform.processor() or ''} {platform.python_version()}".strip()
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("bench", help="run benchmarks and print their figures")
+    bench_sub = parser.add_subparsers(dest="bench_name", metavar="NAME")
+    parser.add_argument("--json", action="store_true", help="last line: JSON figures")
+    parser.set_defaults(func=_run_all)
+    for name in BENCHMARKS:
+        module = _load(name)
+        if module is None:
+            continue
+        p = bench_sub.add_parser(name, help=(module.__doc__ or name).strip().splitlines()[0])
+        p.add_argument("--json", action="store_true", help="last line: JSON figures")
+        module.add_arguments(p)
+        p.set_defaults(func=_make_runner(name))
+
+
+def _make_runner(name: str) -> Callable[[argparse.Namespace], int]:
+    def runner(args: argparse.Namespace) -> int:
+        module = _load(name)
+        if module is None:
+            raise ConfigError(f"benchmark {name!r} is not available in this installation")
+        figures = module.run(args)
+        _print(name, figures, as_json=args.json)
+        return 0
+
+    return runner
+
+
+def _print(name: str, figures: dict[str, Any], *, as_json: bool) -> None:
+    for key, value in figures.items():
+        text = f"{value:.4g}" if isinstance(value, float) else str(value)
+        print(f"{name:>8}  {key:<28} {text}", file=sys.stderr if as_json else sys.stdout)
+    if as_json:
+        print(json.dumps(figures))
+
+
+def _run_all(args: argparse.Namespace) -> int:
+    results: dict[str, dict[str, Any]] = {}
+    for name in BENCHMARKS:
+        module = _load(name)
+        if module is None:
+            continue
+        parser = argparse.ArgumentParser()
+        module.add_arguments(parser)
+        figures = module.run(parser.parse_args([]))
+        results[name] = figures
+        _print(name, figures, as_json=args.json)
+    if args.json:
+        print(json.dumps({"machine": machine_name(), "benchmarks": results}))
+    return 0
