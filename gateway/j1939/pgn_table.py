@@ -25,7 +25,11 @@ from gateway.j1939.na import NA_ATTRIBUTE, NaRule, rule_from_attribute, valid_ma
 
 log = logging.getLogger(__name__)
 
-DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "npc_j1939.dbc"
+_REPO_DBC = Path(__file__).resolve().parents[2] / "dbc" / "npc_j1939.dbc"
+# In a checkout the DBC lives in dbc/; an installed wheel carries it as package data
+# (gateway/data/npc_j1939.dbc is a link to dbc/ that setuptools copies as a file).
+_PACKAGED_DBC = Path(__file__).resolve().parents[1] / "data" / "npc_j1939.dbc"
+DEFAULT_DBC = _REPO_DBC if _REPO_DBC.is_file() else _PACKAGED_DBC
 
 
 @dataclass(frozen=True, slots=True)
