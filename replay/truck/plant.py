@@ -1,0 +1,469 @@
+"""The virtual truck's plant: engine + clutch + AMT + driveline + vehicle on a road.
+
+Public API (stable; ``replay.ecus``, ``replay.sim_cli`` and ``replay.fleet`` build on it)::
+
+    params = TruckParams.default(mass_kg=40000)      # or TruckParams.from_vecto(dir, mass)
+    plant = Plant(params, road, v0=0.0, s0=0.0)      # road: slope_at(s), altitude_at(s), length
+    state = plant.step(dt, EngineDemand.cruise(35.0), brake=0.0, retarder=0.0)
+    state = plant.step(dt, 40.0)                     # a float is an accelerator-pedal demand %
+
+``step`` advances the plant by ``dt`` seconds and returns a new :class:`PlantState`
+(the state at the end of the step). ``EngineDemand`` carries the driver / cruise
+demand and a TSC1 override that already won arbitration (see ``replay.ecus``); the
+engine resolves it (:meth:`replay.truck.engine.Engine.resolve`). Physics per step:
+torque build-up (first order), fuel cut on zero demand (motoring on the drag curve),
+idle governor with the clutch open, clutch slip at launch, traction interruption while
+shifting, gear and axle losses, auxiliaries, rotating inertias as equivalent mass,
+rolling + air + grade resistance, service brake and retarder. :attr:`Plant.energy`
+books every joule (fuel, engine, losses, resistances, kinetic) for balance checks.
+
+Roads are any object with ``slope_at(s) -> rad``, ``altitude_at(s) -> m`` and
+``length``; ones that accept numpy arrays are tabulated on a 1 m grid for speed.
+:class:`GradeRoad` is a constant-grade road for tests and quick runs.
+"""
+
+from __future__ import annotations
+
+import math
+from array import array
+from dataclasses import dataclass, fields
+from typing import Protocol
+
+import numpy as np
+
+from gateway.errors import ConfigError
+from replay.truck.dynamics import Dynamics, integrate
+from replay.truck.engine import DemandSource, Engine, EngineDemand, TorqueMode
+from replay.truck.gearbox import Gearbox
+from replay.truck.params import G, TruckParams
+
+__all__ = [
+    "DemandSource",
+    "EnergyLedger",
+    "EngineDemand",
+    "GradeRoad",
+    "Plant",
+    "PlantState",
+    "Road",
+    "TorqueMode",
+    "TruckParams",
+]
+
+RPM_TO_RAD = math.pi / 30.0
+V_START = 2.0  # [m/s] below this, with the clutch open, the AMT preselects the start gear
+
+
+class Road(Protocol):
+    """What the plant needs from a road (``replay.roads.RoadProfile`` is one)."""
+
+    @property
+    def length(self) -> float: ...
+
+    def slope_at(self, s: float) -> float: ...
+
+    def altitude_at(self, s: float) -> float: ...
+
+
+@dataclass(frozen=True, slots=True)
+class GradeRoad:
+    """A straight road of constant grade (rise over run), e.g. ``GradeRoad(0.0)`` flat."""
+
+    grade: float = 0.0
+    length: float = 1.0e7
+    altitude0: float = 0.0
+
+    def slope_at(self, s: float) -> float:
+        return math.atan(self.grade)
+
+    def altitude_at(self, s: float) -> float:
+        return self.altitude0 + self.grade * s
+
+
+@dataclass(frozen=True, slots=True)
+class PlantState:
+    """The truck at one instant, in the units the bus reports them (SI + rpm + %)."""
+
+    t: float = 0.0  # [s]
+    s: float = 0.0  # distance travelled [m]
+    v: float = 0.0  # [m/s]
+    a: float = 0.0  # [m/s^2] mean over the last step
+    gear: int = 0  # gear engaged, 0 = neutral (during a shift)
+    selected_gear: int = 0  # gear the AMT is in or shifting to
+    gear_ratio: float = 0.0  # ratio of ``selected_gear``
+    engine_rpm: float = 0.0  # during the step (the operating point of torque and fuel)
+    torque_nm: float = 0.0  # actual engine brake torque (negative when motoring)
+    torque_pct: float = 0.0  # the same in % of reference torque (SPN 513)
+    demand_pct: float = 0.0  # driver's demand engine torque % (SPN 512)
+    engine_load_pct: float = 0.0  # percent load at current speed (SPN 92)
+    torque_mode: int = 0  # SPN 899 (replay.truck.engine.TorqueMode)
+    controlling_sa: int = 0x00  # SA of the device in control (TSC1 winner)
+    fuel_rate_lph: float = 0.0
+    fuel_l: float = 0.0  # cumulative [L]
+    altitude_m: float = 0.0
+    slope_rad: float = 0.0
+    brake: float = 0.0  # service brake 0..1
+    retarder: float = 0.0  # retarder 0..1
+    retarder_torque_pct: float = 0.0  # retarder braking force, % of its maximum
+    shifting: bool = False
+    clutch_engaged: bool = False
+    clutch_pressed: bool = False
+    accel_pedal_pct: float = 0.0  # pedal position when the pedal is the source
+    cruise_active: bool = False
+
+    def as_dict(self) -> dict[str, float | int | bool]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(slots=True)
+class EnergyLedger:
+    """Cumulative energies [J] since the plant started."""
+
+    fuel: float = 0.0  # fuel mass x lower heating value
+    engine: float = 0.0  # engine brake work (signed)
+    engine_positive: float = 0.0
+    aux: float = 0.0
+    gear_loss: float = 0.0
+    axle_loss: float = 0.0
+    clutch_loss: float = 0.0
+    wheel: float = 0.0  # traction work at the wheels (signed)
+    air: float = 0.0
+    rolling: float = 0.0
+    grade: float = 0.0  # potential energy gained
+    brake: float = 0.0
+    retarder: float = 0.0
+    kinetic: float = 0.0  # change of kinetic energy incl. rotating parts
+    hold: float = 0.0  # absorbed when a stop clamps the speed at 0 (brakes holding)
+    engine_inertia: float = 0.0  # engine's own kinetic energy change while declutched
+
+    def engine_side_residual(self) -> float:
+        """engine work - (aux + gear + axle + clutch losses + wheel work)."""
+        return self.engine - (
+            self.aux + self.gear_loss + self.axle_loss + self.clutch_loss + self.wheel
+            + self.engine_inertia
+        )
+
+    def wheel_side_residual(self) -> float:
+        """wheel work - (air + rolling + grade + brake + retarder + kinetic)."""
+        return self.wheel - (
+            self.air + self.rolling + self.grade + self.brake + self.retarder + self.kinetic
+            + self.hold
+        )
+
+
+class _SampledRoad:
+    """A vectorised road tabulated on a regular grid, read with scalar interpolation."""
+
+    __slots__ = ("_alt", "_inv", "_n", "_slope", "road", "step")
+
+    def __init__(self, road: Road, step: float) -> None:
+        self.road = road
+        self.step = step
+        self._inv = 1.0 / step
+        n = math.ceil(float(road.length) / step) + 2
+        grid = np.arange(n, dtype=np.float64) * step
+        self._slope = array("d", np.asarray(road.slope_at(grid), dtype=np.float64).ravel())
+        self._alt = array("d", np.asarray(road.altitude_at(grid), dtype=np.float64).ravel())
+        if len(self._slope) != n or len(self._alt) != n:
+            raise ConfigError("road slope_at/altitude_at must return one value per point")
+        self._n = n - 1
+
+    def slope_at(self, s: float) -> float:
+        x = s * self._inv
+        i = int(x)
+        if i < 0 or i >= self._n:
+            return float(self.road.slope_at(s))
+        a = self._slope[i]
+        return a + (self._slope[i + 1] - a) * (x - i)
+
+    def altitude_at(self, s: float) -> float:
+        x = s * self._inv
+        i = int(x)
+        if i < 0 or i >= self._n:
+            return float(self.road.altitude_at(s))
+        a = self._alt[i]
+        return a + (self._alt[i + 1] - a) * (x - i)
+
+
+def _fast_road(road: Road, step: float) -> Road | _SampledRoad:
+    if isinstance(road, GradeRoad) or step <= 0.0:
+        return road
+    try:
+        length = float(road.length)
+        if not math.isfinite(length) or length <= 0.0 or length / step > 5e6:
+            return road
+        return _SampledRoad(road, step)
+    except (TypeError, ValueError):  # a scalar-only road
+        return road
+
+
+class Plant:
+    """Time-domain truck model. Not thread-safe; one instance per simulated truck."""
+
+    def __init__(
+        self,
+        params: TruckParams,
+        road: Road,
+        *,
+        v0: float = 0.0,
+        s0: float = 0.0,
+        gear0: int | None = None,
+        road_sample_m: float = 1.0,
+    ) -> None:
+        if v0 < 0.0 or not math.isfinite(v0):
+            raise ConfigError(f"initial speed must be >= 0 m/s, got {v0}")
+        self.params = params
+        self.road = road
+        self._road = _fast_road(road, road_sample_m)
+        self.dyn = Dynamics(params)
+        self.engine = Engine(params.engine)
+        self.gearbox = Gearbox(params)
+        self.energy = EnergyLedger()
+        self.t = 0.0
+        self.s = float(s0)
+        self.v = float(v0)
+        self.fuel_l = 0.0
+        self._p_aux = params.aux_power_kw * 1000.0
+        self._lhv_j_per_g = params.fuel_lhv_mj_per_kg * 1000.0
+        self._rho = params.fuel_density_kg_m3
+        self._ref = params.engine.reference_torque_nm
+        self._idle = params.engine.idle_rpm
+        slope = self._road.slope_at(self.s)
+        if gear0 is None:
+            gear0 = self.gearbox.start_gear(self.dyn.m, slope)
+            if v0 > V_START:  # rolling start: the economic gear for the speed
+                gear0 = self._gear_for_speed(v0)
+        self.gearbox.gear = gear0
+        self.gearbox.from_gear = gear0
+        rpm = self.gearbox.rpm_in_gear(v0, gear0)
+        self.locked = rpm >= self._idle
+        self.rpm = rpm if self.locked else self._idle
+        self.state = self._make_state(
+            0.0, EngineDemand(), 0.0, 0.0, False, 0.0, 0.0, int(TorqueMode.LOW_IDLE), 0.0, slope
+        )
+
+    # --- helpers ------------------------------------------------------------------
+    def _gear_for_speed(self, v: float) -> int:
+        gb = self.gearbox
+        best = 1
+        for g in range(1, self.params.gearbox.n_gears + 1):
+            if gb.rpm_in_gear(v, g) >= self.params.gearbox.n_low_base_rpm + 100.0:
+                best = g
+        return best
+
+    def _make_state(
+        self, a: float, d: EngineDemand, brake: float, retarder: float, clutch_pressed: bool,
+        torque_nm: float, fuel_gph: float, mode: int, driver_nm: float, slope: float,
+        retarder_force_n: float = 0.0, step_rpm: float | None = None,
+    ) -> PlantState:
+        gb = self.gearbox
+        shifting = gb.shift_left_s > 0.0
+        rpm = self.rpm if step_rpm is None else step_rpm
+        full = self.engine.limits(rpm)[1]
+        sel = gb.gear
+        return PlantState(
+            t=self.t,
+            s=self.s,
+            v=self.v,
+            a=a,
+            gear=0 if shifting else sel,
+            selected_gear=sel,
+            gear_ratio=self.params.gearbox.ratios[sel - 1],
+            engine_rpm=rpm,
+            torque_nm=torque_nm,
+            torque_pct=100.0 * torque_nm / self._ref,
+            demand_pct=100.0 * driver_nm / self._ref if driver_nm > 0.0 else 0.0,
+            engine_load_pct=max(0.0, 100.0 * torque_nm / full) if full > 0 else 0.0,
+            torque_mode=mode,
+            controlling_sa=d.controlling_sa,
+            fuel_rate_lph=fuel_gph / self._rho,
+            fuel_l=self.fuel_l,
+            altitude_m=self._road.altitude_at(self.s),
+            slope_rad=slope,
+            brake=brake,
+            retarder=retarder,
+            retarder_torque_pct=(
+                100.0 * retarder_force_n / self.dyn.ret_f if self.dyn.ret_f > 0.0 else 0.0
+            ),
+            shifting=shifting,
+            clutch_engaged=self.locked and not shifting,
+            clutch_pressed=clutch_pressed,
+            accel_pedal_pct=d.driver_pct if d.source == DemandSource.PEDAL else 0.0,
+            cruise_active=d.source == DemandSource.CRUISE,
+        )
+
+    def road_force(self, v: float | None = None) -> float:
+        """Steady resistance [N] at the present position (for controllers)."""
+        return self.dyn.road_force(self.v if v is None else v, self._road.slope_at(self.s))
+
+    # --- the step -----------------------------------------------------------------
+    def step(
+        self,
+        dt: float,
+        demand: EngineDemand | float = 0.0,
+        *,
+        brake: float = 0.0,
+        retarder: float = 0.0,
+        clutch_pressed: bool = False,
+    ) -> PlantState:
+        """Advance by ``dt`` [s]. ``demand``: an :class:`EngineDemand`, or a float
+        accelerator-pedal demand [% of reference torque]. ``brake``/``retarder``: 0..1."""
+        if not dt > 0.0:
+            raise ConfigError(f"time step must be > 0 s, got {dt}")
+        if not isinstance(demand, EngineDemand):
+            demand = EngineDemand.pedal(float(demand))
+        brake = 0.0 if brake < 0.0 else (1.0 if brake > 1.0 else float(brake))
+        retarder = 0.0 if retarder < 0.0 else (1.0 if retarder > 1.0 else float(retarder))
+        p = self.params
+        gb = self.gearbox
+        eng = self.engine
+        dyn = self.dyn
+        led = self.energy
+        v = self.v
+        slope = self._road.slope_at(self.s)
+        sin_t = math.sin(slope)
+        cos_t = math.cos(slope)
+        m = dyn.m
+        f_roll = m * G * p.c_rr * cos_t if v > 0.0 else 0.0
+        f_grade = m * G * sin_t
+        gb.advance(dt)
+        shifting = gb.shift_left_s > 0.0
+        p_aux = self._p_aux
+        idle = self._idle
+
+        n_wheel = gb.rpm_in_gear(v, gb.gear)
+        # --- clutch / gear state ---------------------------------------------------
+        if not shifting and not self.locked and v < V_START:
+            gb.gear = gb.start_gear(m, slope)
+            gb.from_gear = gb.gear
+            n_wheel = gb.rpm_in_gear(v, gb.gear)
+        elif not shifting and not self.locked and n_wheel < idle:
+            gb.gear = self._gear_for_speed(v)
+            gb.from_gear = gb.gear
+            n_wheel = gb.rpm_in_gear(v, gb.gear)
+
+        rpm_for_demand = n_wheel if self.locked else max(self.rpm, idle)
+        target, mode, driver_nm = eng.resolve(demand, max(rpm_for_demand, idle), dt)
+        wants_torque = target > 0.0
+
+        if clutch_pressed or (
+            self.locked
+            and (n_wheel < idle - 5.0 or (not wants_torque and n_wheel < idle + 40.0))
+        ):
+            self.locked = False
+        # gear selection (only while driving with the clutch closed)
+        if self.locked and not shifting and not clutch_pressed:
+            drv = min(driver_nm, target) if demand.override == 0 else driver_nm
+            g = gb.select(v, drv, dyn.road_force(v, slope), eng.actual_nm)
+            if g != gb.gear:
+                gb.begin_shift(g)
+                shifting = True
+                n_wheel = gb.rpm_in_gear(v, g)
+        i_g = p.gearbox.ratios[gb.gear - 1]
+        i_a = p.gearbox.axle_ratio
+        r = p.wheel_radius_m
+
+        t_in = 0.0  # torque into the gearbox
+        n_in = n_wheel
+        clutch_loss_w = 0.0
+        overall: float | None = None
+        if shifting:
+            # clutch open, the engine synchronises to the new gear under transmission control
+            # (torque ramp-down, open, synchronise, close -- within the shift time): the
+            # engine carries the auxiliaries and its own inertia, nothing else
+            frac = 1.0 - gb.shift_left_s / p.gearbox.shift_time_s
+            n_from = gb.rpm_in_gear(v, gb.from_gear)
+            rpm = max(idle, n_from + (n_wheel - n_from) * frac)
+            t_sync = p.engine.inertia_kgm2 * (rpm - self.rpm) * RPM_TO_RAD / dt
+            t_e, fuel = eng.force(p_aux / (rpm * RPM_TO_RAD) + t_sync, rpm)
+            mode = int(TorqueMode.TRANSMISSION)
+            self.locked = True  # re-engages when the shift ends
+        elif self.locked:
+            rpm = max(n_wheel, idle - 5.0)
+            t_e, fuel = eng.deliver(target, rpm, dt)
+            t_in = t_e - p_aux / (rpm * RPM_TO_RAD)
+            overall = i_g * i_a
+        elif wants_torque and not clutch_pressed:
+            # launch: the clutch slips while the engine holds a launch speed
+            n_launch = gb.launch_rpm(max(target, 0.0), max(self.rpm, idle))
+            rpm = max(n_launch, n_wheel)
+            t_e, fuel = eng.deliver(target, rpm, dt)
+            t_in = max(0.0, t_e - p_aux / (rpm * RPM_TO_RAD))
+            clutch_loss_w = t_in * (rpm - n_wheel) * RPM_TO_RAD
+            if n_wheel >= rpm - 1.0:
+                self.locked = True
+        else:
+            rpm = idle
+            t_e, fuel = eng.idle(p_aux / (idle * RPM_TO_RAD), dt)
+            if not wants_torque:
+                mode = int(TorqueMode.LOW_IDLE)
+
+        # --- driveline --------------------------------------------------------------
+        t_wheel = 0.0
+        gear_loss_w = axle_loss_w = 0.0
+        if v > 0.0 or t_in > 0.0:
+            if shifting or (not self.locked and t_in <= 0.0) or clutch_pressed:
+                n_ax = v * i_a / r / RPM_TO_RAD
+                l_a = p.gearbox.axle_loss.loss(n_ax, 0.0) if v > 0.0 else 0.0
+                t_wheel = -i_a * l_a
+                axle_loss_w = l_a * n_ax * RPM_TO_RAD
+            else:
+                l_g = p.gearbox.losses[gb.gear - 1].loss(n_in, t_in)
+                t_gb = i_g * (t_in - l_g)
+                n_ax = n_in / i_g
+                l_a = p.gearbox.axle_loss.loss(n_ax, t_gb)
+                t_wheel = i_a * (t_gb - l_a)
+                gear_loss_w = l_g * n_in * RPM_TO_RAD
+                axle_loss_w = l_a * n_ax * RPM_TO_RAD
+        f_trac = t_wheel / r
+        f_brake = dyn.brake_force(brake)
+        f_ret = dyn.retarder_force(v, retarder)
+        m_eq = dyn.equivalent_mass(overall)
+        if v > 0.0:
+            f_other = f_trac - f_roll - f_grade - f_brake - f_ret
+        else:  # standstill: the brakes hold up to their force, no rolling backwards
+            push = f_trac - f_grade
+            f_other = push - f_brake if push > f_brake else min(push, 0.0)
+        v_new, ds = integrate(v, dt, m_eq, f_other, dyn.k_air)
+
+        # --- bookkeeping ------------------------------------------------------------
+        omega_e = rpm * RPM_TO_RAD
+        if overall is None:  # declutched: the engine's inertia is not in m_eq
+            w_prev = self.rpm * RPM_TO_RAD
+            j_e = p.engine.inertia_kgm2
+            led.engine_inertia += 0.5 * j_e * (omega_e * omega_e - w_prev * w_prev)
+        led.fuel += fuel / 3600.0 * dt * self._lhv_j_per_g
+        w_e = t_e * omega_e * dt
+        led.engine += w_e
+        if w_e > 0.0:
+            led.engine_positive += w_e
+        led.aux += p_aux * dt
+        led.gear_loss += gear_loss_w * dt
+        led.axle_loss += axle_loss_w * dt
+        led.clutch_loss += clutch_loss_w * dt
+        led.wheel += f_trac * ds
+        f_air = dyn.k_air * v * v_new
+        if v_new > 0.0 or v > 0.0:
+            # when the speed was clamped at 0 the ledger books the stop to the brakes
+            led.air += f_air * ds
+            led.rolling += f_roll * ds
+            led.grade += f_grade * ds
+            led.retarder += f_ret * ds
+            ke = 0.5 * m_eq * (v_new * v_new - v * v)
+            led.kinetic += ke
+            led.brake += f_brake * ds
+            # a clamped stop (speed would go below 0): the rest is held by the brakes
+            led.hold += (f_other - f_air) * ds - ke
+        self.fuel_l += fuel / self._rho * dt / 3600.0
+        self.t += dt
+        self.s += ds
+        a = (v_new - v) / dt
+        self.v = v_new
+        if self.locked and not shifting:
+            self.rpm = max(idle, gb.rpm_in_gear(v_new, gb.gear))
+        else:
+            self.rpm = rpm
+        self.state = self._make_state(
+            a, demand, brake, retarder, clutch_pressed, t_e, fuel, mode, driver_nm, slope, f_ret,
+            rpm,
+        )
+        return self.state
