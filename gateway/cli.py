@@ -31,6 +31,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "models.cli",
     "gateway.runtime_cli",
     "replay.eval_cli",
+    "replay.demo_cli",
 )
 
 

@@ -36,7 +36,8 @@ class IdentityConfig:
 class TrustConfig:
     engine: tuple[int, ...] = (0x00,)  # SAs trusted for EEC1/EEC2/LFE1/EC1
     transmission: tuple[int, ...] = (0x03,)  # SAs trusted for ETC2
-    vehicle_speed: tuple[int, ...] = (0x00, 0x0B, 0x17)  # SAs trusted for CCVS1
+    # SAs trusted for CCVS1 (0x31: the cab controller sends the brake/clutch switches)
+    vehicle_speed: tuple[int, ...] = (0x00, 0x0B, 0x17, 0x31)
     distance: tuple[int, ...] = (0x00, 0x17, 0xEE)  # SAs trusted for VDHR
 
 
@@ -44,13 +45,20 @@ class TrustConfig:
 class PlannerConfig:
     planner: str = "npc"  # "npc" (neural) or "pcc" (physics DP baseline)
     model_dir: str = ""  # directory with the ONNX files; empty = shipped model
-    route: str = ""  # route file (CSV s,altitude[,speed_limit]); empty = built-in demo route
+    route: str = ""  # route file (CSV s,z or s,altitude [,speed_limit]); empty = none (passive)
+    route_offset_m: float = 0.0  # route distance at the gateway's start (trip distance 0)
+    route_start_odometer_m: float = -1.0  # odometer (VDHR) at the route's start; < 0 = unused
     target_speed_mps: float = 22.0  # user target speed [m/s]
     w_fuel: float = 1.0  # cost weight of fuel (w1)
     w_speed: float = 0.1  # cost weight of |mean(v) - v_target| (w2)
     x: int = 20  # candidates per anchor bound: x^2 candidate futures
     v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
-    plan_timeout_s: float = 1.5  # a plan older than this (or late) disengages
+    plan_timeout_s: float = 1.5  # a planning step taking longer than this is a failure
+    max_plan_age_s: float = 5.0  # a plan older than this disengages (~2 steps at 22 m/s)
+    # "onnx" (the model in model_dir) or "test-double" (gateway.testing physics stand-in,
+    # for tests and demos without a shipped model; always reported as such)
+    predictor: str = "onnx"
+    predictor_threads: int = 1  # onnxruntime intra-op threads (leave a core to the sender)
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +81,13 @@ class RecordingConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class RuntimeConfig:
+    sender_rt_priority: int = 50  # SCHED_FIFO priority of the 10 ms TSC1 sender (0 = off)
+    helper_rt_priority: int = 10  # the gateway's other threads (0 = off); needs CAP_SYS_NICE
+    planner_process: bool = True  # plan in a separate process (False: a thread, GIL shared)
+
+
+@dataclass(frozen=True, slots=True)
 class GatewayConfig:
     bus: BusConfig = field(default_factory=BusConfig)
     identity: IdentityConfig = field(default_factory=IdentityConfig)
@@ -80,6 +95,7 @@ class GatewayConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def validate(self) -> GatewayConfig:
         _check(0 <= self.identity.source_address <= 253, "identity.source_address",
@@ -96,6 +112,16 @@ class GatewayConfig:
                p.target_speed_mps)
         _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)
         _check(0 < p.v_d <= 10, "planner.v_d", "0 < v_d <= 10 m/s", p.v_d)
+        _check(0 < p.plan_timeout_s <= 10, "planner.plan_timeout_s", "0 < t <= 10 s",
+               p.plan_timeout_s)
+        _check(p.plan_timeout_s < p.max_plan_age_s <= 60, "planner.max_plan_age_s",
+               "planner.plan_timeout_s < t <= 60 s", p.max_plan_age_s)
+        _check(p.predictor in ("onnx", "test-double"), "planner.predictor",
+               '"onnx" or "test-double"', p.predictor)
+        _check(1 <= p.predictor_threads <= 16, "planner.predictor_threads", "1..16",
+               p.predictor_threads)
+        _check(p.route_offset_m == p.route_offset_m, "planner.route_offset_m", "a number",
+               p.route_offset_m)
         _check(p.w_fuel >= 0 and p.w_speed >= 0, "planner.w_fuel/w_speed", "weights >= 0",
                (p.w_fuel, p.w_speed))
         _check(-125 <= lim.min_torque_pct < lim.max_torque_pct <= 125, "limits.max_torque_pct",
@@ -104,6 +130,13 @@ class GatewayConfig:
                "a positive rate", lim.max_torque_rate_pct_per_10ms)
         _check(0 < lim.stale_timeout_s <= 1.0, "limits.stale_timeout_s", "0 < t <= 1 s",
                lim.stale_timeout_s)
+        rt = self.runtime
+        for key in ("sender_rt_priority", "helper_rt_priority"):
+            _check(0 <= getattr(rt, key) <= 99, f"runtime.{key}", "0..99 (0 = off)",
+                   getattr(rt, key))
+        _check(rt.helper_rt_priority < rt.sender_rt_priority or rt.sender_rt_priority == 0,
+               "runtime.helper_rt_priority", "below runtime.sender_rt_priority",
+               rt.helper_rt_priority)
         return self
 
 

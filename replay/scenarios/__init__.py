@@ -38,7 +38,7 @@ def demo_route(length_m: float = 10_000.0, step_m: float = 10.0) -> RoadProfile:
     z = (
         35.0 * np.exp(-(((x - 0.25) / 0.09) ** 2))
         - 25.0 * np.exp(-(((x - 0.55) / 0.08) ** 2))
-        + 6.0 * np.sin(2 * np.pi * x * 6.0) * (x > 0.7)
+        + 6.0 * np.sin(2 * np.pi * (x - 0.7) * 6.0) * np.clip((x - 0.7) / 0.04, 0.0, 1.0)
         + 200.0
     )
     return RoadProfile.from_altitude(s, z, name=DEMO)

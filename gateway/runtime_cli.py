@@ -1,0 +1,369 @@
+"""``npc run``: the gateway service on a vehicle (or against the virtual truck).
+
+``npc run [--config npc.toml] [--set KEY=VALUE ...] [bus options] [--planner npc|pcc]
+[--model DIR] [--route FILE] [--record PATH] [--target-speed MPS] [--duration S]``
+
+Start-up: configuration (TOML + ``--set`` overrides + flags; a bad value fails here,
+naming the key), the bus (python-can options; unknown interfaces fail at once, a bus
+that cannot open yet is retried with back-off), the recording (an unwritable path fails
+at start), the model (loaded and validated with one prediction) and the route. An
+unusable model or route does not stop the gateway: it runs *passive* (decodes and
+records, never sends TSC1) and says why. Then the address claim and the runtime
+(``gateway.runtime``). SIGINT/SIGTERM: control is handed back (override mode 00), the
+recording is flushed and closed, exit 0.
+
+Recording: ``replay.recorder.Recorder`` is imported only when a recording is asked for
+(the gateway package never needs ``replay`` otherwise); the recorder is handed to the
+runtime (dependency injection). ``recording.path`` may be a file or a directory; in a
+directory files are named by start time and rotated every ``recording.rotate_mb``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from gateway.config import GatewayConfig, load_config
+from gateway.errors import BusError, ConfigError, ModelError, NpcError
+
+log = logging.getLogger("npc.run")
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    from gateway.bus import add_bus_arguments
+
+    p = sub.add_parser("run", help="run the NPC gateway on a CAN bus",
+                       description=__doc__.split("\n\n")[1] if __doc__ else None)
+    p.add_argument("--config", type=Path, default=None, help="TOML configuration file")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a configuration key (dotted, TOML value), repeatable")
+    p.add_argument("--planner", choices=("npc", "pcc"), default=None,
+                   help="planner (default: planner.planner of the configuration)")
+    p.add_argument("--model", default=None, help="model directory (planner.model_dir)")
+    p.add_argument("--route", default=None, help="route CSV s,z[,speed_limit] (planner.route)")
+    p.add_argument("--route-offset", type=float, default=None,
+                   help="route distance at start [m] (planner.route_offset_m)")
+    p.add_argument("--target-speed", type=float, default=None,
+                   help="target speed [m/s] (planner.target_speed_mps)")
+    p.add_argument("--record", default=None, help="MCAP file or directory (recording.path)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after this many seconds (tests); default: until a signal")
+    p.add_argument("--planner-in-thread", action="store_true",
+                   help="plan in a thread of this process instead of a planner process "
+                   "(debugging; planning then delays the 10 ms sender by the GIL)")
+    p.add_argument("--status-interval", type=float, default=1.0, help="status log period [s]")
+    add_bus_arguments(p)
+    p.set_defaults(func=run_gateway)
+
+
+# -- configuration -------------------------------------------------------------------------
+def _parse_override(text: str) -> tuple[str, Any]:
+    import tomllib
+
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE, e.g. bus.channel=\"can0\"")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()  # a bare word is a string
+    return key.strip(), value
+
+
+def config_from_args(args: argparse.Namespace) -> GatewayConfig:
+    overrides: dict[str, Any] = dict(_parse_override(o) for o in args.overrides)
+    flag_keys = {"planner": "planner.planner", "model": "planner.model_dir",
+                 "route": "planner.route", "route_offset": "planner.route_offset_m",
+                 "target_speed": "planner.target_speed_mps", "record": "recording.path"}
+    for attr, key in flag_keys.items():
+        value = getattr(args, attr, None)
+        if value is not None:
+            overrides[key] = value
+    for attr, key in (("interface", "bus.interface"), ("channel", "bus.channel"),
+                      ("bitrate", "bus.bitrate")):
+        if hasattr(args, attr) and getattr(args, attr) is not None:
+            overrides[key] = getattr(args, attr)
+    if getattr(args, "bus_kwargs", None):
+        overrides["bus.kwargs"] = dict(args.bus_kwargs)
+    return load_config(args.config, overrides)
+
+
+# -- start-up pieces ---------------------------------------------------------------------------
+def open_configured_bus(config: GatewayConfig) -> Any:
+    import can
+
+    from gateway.bus import open_bus
+
+    b = config.bus
+    if b.interface not in can.VALID_INTERFACES:
+        raise ConfigError(f"invalid configuration bus.interface: expected one of "
+                          f"{', '.join(sorted(can.VALID_INTERFACES))}, got {b.interface!r}")
+    kwargs = dict(b.kwargs)
+    if b.bitrate is not None and b.interface != "socketcan":
+        kwargs.setdefault("bitrate", b.bitrate)
+    return open_bus(b.interface, b.channel, **kwargs)
+
+
+def _validation_inputs() -> tuple[Any, Any, Any]:
+    """One plausible input set (steady 22 m/s on a flat road) to validate a model."""
+    import numpy as np
+
+    from gateway.features import L_F, L_H, P
+
+    point = np.array([22.0, 0.0, 0.0, 30.0, 1150.0, 0.025])
+    latest = np.tile(point, (L_H, 1))
+    samples = np.tile(latest, (P, 1, 1))
+    futures = np.tile(np.array([22.0, 0.0, 0.0]), (4, L_F, 1))
+    return samples, latest, futures
+
+
+def load_model(config: GatewayConfig) -> Any:
+    """Load and validate the model; raises ModelError saying what is wrong."""
+    import numpy as np
+
+    from gateway.features import L_F
+    from gateway.predict import default_model_dir, load_predictor
+
+    model_dir = Path(config.planner.model_dir) if config.planner.model_dir else \
+        default_model_dir()
+    if not model_dir.is_dir():
+        raise ModelError(f"no model at {model_dir} (the shipped model is missing: export one "
+                         "with `npc export` or set planner.model_dir)")
+    predictor = load_predictor(model_dir, threads=config.planner.predictor_threads,
+                               spinning=False)
+    samples, latest, futures = _validation_inputs()
+    try:
+        out = np.asarray(predictor.predict(samples, latest, futures))
+    except NpcError:
+        raise
+    except Exception as exc:
+        raise ModelError(f"model {model_dir} fails on a validation input: {exc}") from exc
+    if out.shape != (futures.shape[0], L_F, 3) or not np.all(np.isfinite(out)):
+        raise ModelError(f"model {model_dir} gives unusable output on a validation input "
+                         f"(shape {out.shape}, finite {bool(np.all(np.isfinite(out)))})")
+    return predictor
+
+
+def pcc_planner_factory() -> Any:
+    try:
+        from gateway import pcc  # type: ignore[attr-defined]
+    except ModuleNotFoundError as exc:
+        if exc.name in ("gateway.pcc",):
+            raise ConfigError("invalid configuration planner.planner: 'pcc' is not available "
+                              "in this build (gateway.pcc is missing); use 'npc'") from None
+        raise
+    factory = getattr(pcc, "build_planner", None)
+    if factory is None:
+        raise ConfigError("planner 'pcc': gateway.pcc has no build_planner(config, route)")
+    return factory
+
+
+def load_route(config: GatewayConfig) -> Any:
+    from gateway.road import Route
+
+    if not config.planner.route:
+        raise NpcError("no route configured (planner.route / --route)")
+    return Route.from_csv(config.planner.route)
+
+
+class RotatingRecorder:
+    """A ``Recorder`` that starts a new file in ``directory`` every ``rotate_mb``."""
+
+    def __init__(self, directory: Path, rotate_mb: int, metadata: dict[str, object]) -> None:
+        self.directory = directory
+        self.rotate_bytes = max(1, rotate_mb) * 1024 * 1024
+        self.metadata = metadata
+        self.files: list[Path] = []
+        self._lock = threading.Lock()
+        self._rec = self._open()
+
+    def _open(self) -> Any:
+        from gateway.j1939.pgn_table import DEFAULT_DBC as DBC_PATH
+        from replay.recorder import Recorder
+
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        path = self.directory / f"npc-{stamp}-{len(self.files):03d}.mcap"
+        rec = Recorder.open(path, metadata=self.metadata, dbc_path=DBC_PATH)
+        self.files.append(path)
+        log.info("recording to %s", path)
+        return rec
+
+    @property
+    def path(self) -> Path:
+        return self.files[-1]
+
+    def write_frame(self, msg: Any, direction: str = "rx") -> None:
+        self._rec.write_frame(msg, direction)
+
+    def write_decoded(self, dm: Any) -> None:
+        self._rec.write_decoded(dm)
+
+    def write_json(self, topic: str, schema_name: str, schema: Any, obj: Any,
+                   log_time_ns: int) -> None:
+        self._rec.write_json(topic, schema_name, schema, obj, log_time_ns)
+        if topic == "/gateway/status":  # once a second: the place to check the size
+            self._maybe_rotate()
+
+    def _maybe_rotate(self) -> None:
+        with self._lock:
+            if self._rec.stats().bytes_written < self.rotate_bytes:
+                return
+            old = self._rec
+            self._rec = self._open()
+        old.close()
+
+    def stats(self) -> Any:
+        return self._rec.stats()
+
+    @property
+    def thread(self) -> Any:
+        return self._rec.thread
+
+    def close(self) -> Any:
+        return self._rec.close()
+
+
+def open_recorder(config: GatewayConfig, metadata: dict[str, object]) -> Any:
+    path = Path(config.recording.path)
+    if path.is_dir() or config.recording.path.endswith("/"):
+        path.mkdir(parents=True, exist_ok=True)
+        return RotatingRecorder(path, config.recording.rotate_mb, metadata)
+    from gateway.j1939.pgn_table import DEFAULT_DBC as DBC_PATH
+    from replay.recorder import Recorder
+
+    return Recorder.open(path, metadata=metadata, dbc_path=DBC_PATH)
+
+
+# -- the command -------------------------------------------------------------------------------
+def build_core(config: GatewayConfig) -> tuple[Any, list[str]]:
+    """The core and the reasons it is passive (empty: active)."""
+    from gateway.core import GatewayCore
+
+    reasons: list[str] = []
+    predictor = None
+    factory = None
+    if config.planner.planner == "pcc":
+        factory = pcc_planner_factory()
+    elif config.planner.predictor == "test-double":
+        from gateway.testing import PhysicsTestDoublePredictor
+
+        log.warning("planner.predictor = test-double: a physics TEST DOUBLE stands in for "
+                    "the trained model")
+        predictor = PhysicsTestDoublePredictor()
+    else:
+        try:
+            predictor = load_model(config)
+        except ModelError as exc:
+            reasons.append(f"model unusable: {exc}")
+    route = None
+    try:
+        route = load_route(config)
+    except NpcError as exc:
+        reasons.append(f"route unusable: {exc}")
+    core = GatewayCore(config, predictor, route, planner_factory=factory,
+                       passive_reason="; ".join(reasons) or None)
+    return core, reasons
+
+
+def planner_spec(config: GatewayConfig, core: Any = None) -> Any:
+    from gateway.plan_worker import PlannerSpec
+    from gateway.predict import default_model_dir
+
+    p = config.planner
+    kind = "pcc" if p.planner == "pcc" else p.predictor
+    model_dir = p.model_dir or str(default_model_dir())
+    tracker = getattr(core, "tracker", None)
+    return PlannerSpec(config, kind, model_dir, p.predictor_threads,
+                       None if tracker is None else tracker.route,
+                       0.0 if tracker is None else tracker.offset_m)
+
+
+def run_gateway(args: argparse.Namespace) -> int:
+    from gateway import __version__
+    from gateway.runtime import GatewayRuntime
+
+    config = config_from_args(args)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        log.warning("signal %d: handing control back and stopping", signum)
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        core, reasons = build_core(config)
+        recorder = None
+        if config.recording.path:
+            meta: dict[str, object] = {
+                "source": "npc run", "software_version": __version__,
+                "bus": f"{config.bus.interface}:{config.bus.channel}",
+                "bitrate": config.bus.bitrate or "", "vehicle_id": config.recording.vehicle_id,
+                "planner": config.planner.planner, "route": config.planner.route,
+                "passive": "; ".join(reasons)}
+            recorder = open_recorder(config, meta)
+        bus = _open_with_retry(config, stop)
+        if bus is None:
+            if recorder is not None:
+                recorder.close()
+            return 0
+        where = f"{config.bus.interface}:{config.bus.channel}"
+        if reasons:
+            msg = "; ".join(reasons)
+            log.warning("PASSIVE (decode and record only, no TSC1 will be sent): %s", msg)
+            print(f"npc run: PASSIVE on {where}: {msg}", flush=True)
+        else:
+            double = " with the TEST DOUBLE predictor" if \
+                config.planner.predictor == "test-double" else ""
+            print(f"npc run: ACTIVE{double} on {where} (SA "
+                  f"0x{config.identity.source_address:02X}, planner {config.planner.planner}, "
+                  f"target "
+                  f"{config.planner.target_speed_mps:.2f} m/s)", flush=True)
+        if recorder is not None:
+            print(f"npc run: recording to {getattr(recorder, 'path', config.recording.path)}",
+                  flush=True)
+        proc = None
+        if not reasons and config.runtime.planner_process and not args.planner_in_thread:
+            from gateway.plan_worker import PlannerProcess
+
+            try:
+                proc = PlannerProcess(planner_spec(config, core))
+            except NpcError as exc:
+                bus.shutdown()
+                if recorder is not None:
+                    recorder.close()
+                raise ModelError(f"planner process: {exc}") from exc
+            log.info("planner process %d runs %s", proc.proc.pid, proc.name)
+        runtime = GatewayRuntime(core, bus, recorder=recorder, planner_process=proc,
+                                 sender_rt_priority=config.runtime.sender_rt_priority or None,
+                                 helper_rt_priority=config.runtime.helper_rt_priority or None,
+                                 bus_factory=lambda: open_configured_bus(config),
+                                 status_interval_s=args.status_interval,
+                                 bus_name=str(config.bus.channel))
+        rc = runtime.run(stop, duration_s=args.duration)
+        s = runtime.sender.stats
+        print(f"npc run: stopped; {s.sent} TSC1 frames sent, {runtime.stats.rx_frames} frames "
+              f"received, {s.missed} send slots missed", flush=True)
+        return rc
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _open_with_retry(config: GatewayConfig, stop: threading.Event) -> Any:
+    backoff = 0.5
+    while True:
+        try:
+            return open_configured_bus(config)
+        except BusError as exc:
+            log.error("%s; retrying in %.1f s", exc, backoff)
+            print(f"npc run: bus not available ({exc}); retrying in {backoff:.1f} s",
+                  file=sys.stderr, flush=True)
+        if stop.wait(backoff):
+            return None
+        backoff = min(backoff * 2.0, 10.0)
