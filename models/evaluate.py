@@ -1,0 +1,135 @@
+"""``npc evaluate [--json]``: the paper's Table I for the three models.
+
+MAE and MSE of engine torque [%], engine speed [rpm] and fuel [L per 50 m segment] over
+every future point of every window, in physical units (outputs denormalised with each
+model's own training statistics), on the test split and on the held-out truck. The
+windows are rebuilt from ``--data`` with the data set config each checkpoint recorded;
+a checkpoint whose data digest differs from the rebuilt set is refused (another split).
+``--json``: the last line is ``{"nvformer": {...}, "lstm": {...}, "transformer": {...}}``
+for the test split, keys ``torque_mae, torque_mse, speed_mae, speed_mse, fuel_mae,
+fuel_mse``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from gateway.errors import ModelError
+from gateway.predict import PRED_IDX
+from models.checkpoint import Checkpoint, load_checkpoint
+from models.config import MODEL_KINDS
+from models.dataset import DatasetConfig, WindowSet, load_windows
+
+log = logging.getLogger(__name__)
+FIGURES = ("torque_mae", "torque_mse", "speed_mae", "speed_mse", "fuel_mae", "fuel_mse")
+
+
+@torch.no_grad()
+def predict_windows(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: int = 512
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(prediction, truth), both (len(idx), l_f, 3) T, S, f in physical units."""
+    model = ckpt.build().eval()
+    norm = ckpt.norm
+    preds, truth = [], []
+    for k in range(0, idx.size, batch):
+        samples, latest, future = ws.gather(idx[k : k + batch])
+        out = model(
+            torch.from_numpy(norm.normalize(samples)),
+            torch.from_numpy(norm.normalize(latest)),
+            torch.from_numpy(norm.normalize(future[..., :3], np.array([0, 1, 2]))),
+        ).numpy()
+        preds.append(norm.denormalize(out, PRED_IDX))
+        truth.append(future[..., 3:].astype(np.float64))
+    if not preds:
+        empty = np.zeros((0, ws.config.l_f, 3))
+        return empty, empty
+    return np.concatenate(preds), np.concatenate(truth)
+
+
+def figures(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    err = (pred - truth).reshape(-1, 3)
+    mae = np.abs(err).mean(axis=0)
+    mse = (err**2).mean(axis=0)
+    return {
+        "torque_mae": float(mae[0]), "torque_mse": float(mse[0]),
+        "speed_mae": float(mae[1]), "speed_mse": float(mse[1]),
+        "fuel_mae": float(mae[2]), "fuel_mse": float(mse[2]),
+    }
+
+
+def _dataset_config(ckpt: Checkpoint) -> DatasetConfig:
+    cfg = dict(ckpt.data_summary.get("config", {}))
+    if not cfg:
+        raise ModelError("checkpoint has no data set config (not written by `npc train`?)")
+    cfg["split"] = tuple(cfg["split"])
+    return DatasetConfig(**cfg)
+
+
+def evaluate(models_dir: Path, data: Path, stride: int | None = None
+             ) -> dict[str, dict[str, dict[str, float]]]:
+    """{split: {kind: figures}} for split in (test, holdout)."""
+    results: dict[str, dict[str, dict[str, float]]] = {"test": {}, "holdout": {}}
+    cache: dict[str, WindowSet] = {}
+    for kind in MODEL_KINDS:
+        path = models_dir / kind / "model.pt"
+        if not path.is_file():
+            raise ModelError(f"no {kind} checkpoint at {path}")
+        ckpt = load_checkpoint(path)
+        dcfg = _dataset_config(ckpt)
+        if stride is not None:
+            dcfg = DatasetConfig(**{**dcfg.__dict__, "stride": stride})
+        key = json.dumps(dcfg.__dict__, sort_keys=True, default=list)
+        if key not in cache:
+            cache[key] = load_windows(data, dcfg)
+        ws = cache[key]
+        want = ckpt.data_summary.get("digest")
+        if stride is None and want is not None and want != ws.digest():
+            raise ModelError(
+                f"{path}: trained on data set {want}, --data gives {ws.digest()} (other data)"
+            )
+        for split in results:
+            idx = ws.indices(split)
+            if idx.size:
+                results[split][kind] = figures(*predict_windows(ckpt, ws, idx))
+    return results
+
+
+def format_table(results: dict[str, dict[str, dict[str, float]]]) -> str:
+    lines = []
+    head = (f"{'model':<12} {'T MAE [%]':>10} {'T MSE':>9} {'S MAE [rpm]':>12} "
+            f"{'S MSE x1e4':>11} {'f MAE x1e-3':>12} {'f MSE x1e-7':>12}")
+    for split, rows in results.items():
+        if not rows:
+            continue
+        lines.append(f"Table I ({'test split' if split == 'test' else 'held-out truck'})")
+        lines.append(head)
+        for kind in ("lstm", "transformer", "nvformer"):
+            if kind not in rows:
+                continue
+            r = rows[kind]
+            lines.append(
+                f"{kind:<12} {r['torque_mae']:>10.3f} {r['torque_mse']:>9.2f} "
+                f"{r['speed_mae']:>12.2f} {r['speed_mse'] / 1e4:>11.3f} "
+                f"{r['fuel_mae'] * 1e3:>12.3f} {r['fuel_mse'] * 1e7:>12.3f}"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from gateway.predict import default_model_dir
+
+    models_dir = args.models or default_model_dir().parent
+    results = evaluate(models_dir, args.data, args.stride)
+    print(format_table(results))
+    if args.json:
+        out: dict[str, Any] = {k: results["test"][k] for k in MODEL_KINDS if k in results["test"]}
+        print(json.dumps(out))
+    return 0

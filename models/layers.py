@@ -1,0 +1,209 @@
+"""Transformer building blocks shared by NVFormer and the Transformer baseline.
+
+Written out (rather than ``nn.TransformerEncoderLayer``) for two reasons: cross-attention
+must broadcast one memory over n candidate queries (memory batch 1, queries batch n)
+without tiling it, and the exported ONNX graph must stay plain (MatMul, Softmax, Add)
+with a dynamic candidate axis. Pre-norm layers (LayerNorm before each block) train
+stably at the higher learning rates a CPU budget needs. Shapes: B batch, L length,
+d width, h heads.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class PositionalEncoding(nn.Module):
+    """Sinusoidal positional encoding (Vaswani et al.), added after a linear embedding."""
+
+    def __init__(self, d_model: int, max_len: int = 256) -> None:
+        super().__init__()
+        pos = torch.arange(max_len, dtype=torch.float32)[:, None]  # (max_len, 1)
+        even = torch.arange(0, d_model, 2, dtype=torch.float32)
+        div = torch.exp(even * (-math.log(1e4) / d_model))  # (ceil(d/2),)
+        pe = torch.zeros(max_len, d_model)
+        pe[:, 0::2] = torch.sin(pos * div)
+        pe[:, 1::2] = torch.cos(pos * div[: d_model // 2])
+        self.register_buffer("pe", pe, persistent=False)  # (max_len, d)
+
+    def forward(self, length: int, offset: int = 0) -> torch.Tensor:
+        return self.pe[offset : offset + length]  # (L, d), broadcasts over the batch
+
+
+class Embedding(nn.Module):
+    """Linear embedding plus positional encoding: (B, L, k) -> (B, L / patch, d).
+
+    Each token embeds ``patch`` consecutive points (patch = 1: one token per point).
+    """
+
+    def __init__(self, in_features: int, d_model: int, patch: int = 1, offset: int = 0) -> None:
+        super().__init__()
+        self.k = in_features
+        self.patch = patch
+        self.proj = nn.Linear(patch * in_features, d_model)
+        self.pos = PositionalEncoding(d_model)
+        self.offset = offset  # token position of the first point (futures continue history)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        tokens = x.shape[-2] // self.patch
+        x = x.reshape(-1, tokens, self.patch * self.k)  # (B, L / patch, patch * k)
+        return self.proj(x) + self.pos(tokens, self.offset)
+
+
+def causal_mask(length: int) -> torch.Tensor:
+    """Additive sequence mask (L, L): 0 where query i may see key j <= i, -inf above."""
+    return torch.triu(torch.full((length, length), float("-inf")), diagonal=1)
+
+
+class Attention(nn.Module):
+    """Multi-head attention whose keys/values may have batch 1 (shared) or batch B."""
+
+    def __init__(self, d_model: int, n_heads: int, dropout: float) -> None:
+        super().__init__()
+        self.h = n_heads
+        self.dh = d_model // n_heads
+        self.d = d_model
+        self.q = nn.Linear(d_model, d_model)
+        self.kv = nn.Linear(d_model, 2 * d_model)
+        self.out = nn.Linear(d_model, d_model)
+        self.drop = nn.Dropout(dropout)
+        self.scale = 1.0 / math.sqrt(self.dh)
+
+    def forward(
+        self, x: torch.Tensor, mem: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        lq, lk = x.shape[1], mem.shape[1]
+        q = self.q(x).reshape(-1, lq, self.h, self.dh).transpose(1, 2)  # (B, h, Lq, dh)
+        k, v = self.kv(mem).chunk(2, dim=-1)  # (Bm, Lk, d) each, Bm in {1, B}
+        k = k.reshape(-1, lk, self.h, self.dh).transpose(1, 2)  # (Bm, h, Lk, dh)
+        v = v.reshape(-1, lk, self.h, self.dh).transpose(1, 2)  # (Bm, h, Lk, dh)
+        att = torch.matmul(q, k.transpose(-2, -1)) * self.scale  # (B, h, Lq, Lk)
+        if mask is not None:
+            att = att + mask  # (Lq, Lk) broadcast
+        att = self.drop(torch.softmax(att, dim=-1))
+        y = torch.matmul(att, v)  # (B, h, Lq, dh)
+        y = y.transpose(1, 2).reshape(-1, lq, self.d)  # (B, Lq, d)
+        return self.out(y)
+
+
+class FeedForward(nn.Module):
+    def __init__(self, d_model: int, ff_mult: int, dropout: float) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(d_model, ff_mult * d_model),
+            nn.GELU(),
+            nn.Dropout(dropout),
+            nn.Linear(ff_mult * d_model, d_model),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class EncoderLayer(nn.Module):
+    """Pre-norm self-attention + feed-forward: (B, L, d) -> (B, L, d)."""
+
+    def __init__(self, d_model: int, n_heads: int, ff_mult: int, dropout: float) -> None:
+        super().__init__()
+        self.n1 = nn.LayerNorm(d_model)
+        self.att = Attention(d_model, n_heads, dropout)
+        self.n2 = nn.LayerNorm(d_model)
+        self.ff = FeedForward(d_model, ff_mult, dropout)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.n1(x)
+        x = x + self.drop(self.att(y, y))
+        return x + self.drop(self.ff(self.n2(x)))
+
+
+class Encoder(nn.Module):
+    """A stack of encoder layers with a final LayerNorm."""
+
+    def __init__(self, n_layers: int, d_model: int, n_heads: int, ff_mult: int, dropout: float):
+        super().__init__()
+        self.layers = nn.ModuleList(
+            EncoderLayer(d_model, n_heads, ff_mult, dropout) for _ in range(n_layers)
+        )
+        self.norm = nn.LayerNorm(d_model)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self.layers:
+            x = layer(x)
+        return self.norm(x)
+
+
+class DecoderLayer(nn.Module):
+    """Masked self-attention over the queries, cross-attention to the memory, feed-forward.
+
+    x (n, L_f, d) queries; mem (1 or n, L_m, d) keys/values; mask (L_f, L_f).
+    """
+
+    def __init__(self, d_model: int, n_heads: int, ff_mult: int, dropout: float) -> None:
+        super().__init__()
+        self.n1 = nn.LayerNorm(d_model)
+        self.self_att = Attention(d_model, n_heads, dropout)
+        self.n2 = nn.LayerNorm(d_model)
+        self.cross_att = Attention(d_model, n_heads, dropout)
+        self.n3 = nn.LayerNorm(d_model)
+        self.ff = FeedForward(d_model, ff_mult, dropout)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, mem: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        y = self.n1(x)
+        x = x + self.drop(self.self_att(y, y, mask))
+        x = x + self.drop(self.cross_att(self.n2(x), mem))
+        return x + self.drop(self.ff(self.n3(x)))
+
+
+class Decoder(nn.Module):
+    """Decoder stack + final LayerNorm; the causal mask is a buffer (exported as a constant)."""
+
+    def __init__(
+        self, n_layers: int, d_model: int, n_heads: int, ff_mult: int, dropout: float, l_f: int
+    ) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(
+            DecoderLayer(d_model, n_heads, ff_mult, dropout) for _ in range(n_layers)
+        )
+        self.norm = nn.LayerNorm(d_model)
+        self.register_buffer("mask", causal_mask(l_f), persistent=False)  # (L_f, L_f)
+
+    def forward(self, x: torch.Tensor, mem: torch.Tensor) -> torch.Tensor:
+        for layer in self.layers:
+            x = layer(x, mem, self.mask)
+        return self.norm(x)
+
+
+class PointHead(nn.Module):
+    """Decoder tokens -> per-point outputs; each point also sees its own known inputs.
+
+    y (n, k, d) token outputs, x (n, k * patch, m_f) the known future -> (n, k * patch, m_r).
+    Each token's output is shared by its ``patch`` points, plus a linear embedding of
+    the point's own (v, a, theta) and its position inside the token, then GELU and a
+    linear layer: point-level detail (engine speed follows v within a gear) without
+    per-point attention.
+    """
+
+    def __init__(self, d_model: int, m_f: int, m_r: int, patch: int, gate: bool = False
+                 ) -> None:
+        super().__init__()
+        self.patch, self.d, self.gate = patch, d_model, gate
+        self.point = nn.Linear(m_f, d_model)
+        self.offset = nn.Parameter(torch.zeros(patch, d_model))  # position inside a token
+        if gate:  # GLU-style product of token and point terms (e.g. rpm = v x gear ratio)
+            self.tok_gate = nn.Linear(d_model, d_model)
+            self.point_gate = nn.Linear(m_f, d_model)
+        self.out = nn.Linear(d_model, m_r)
+
+    def forward(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        k = y.shape[1]
+        tok = y[:, :, None, :] + self.offset  # (n, k, patch, d)
+        tok = tok.reshape(-1, k * self.patch, self.d)  # (n, l_f, d)
+        h = nn.functional.gelu(tok + self.point(x))  # (n, l_f, d)
+        if self.gate:
+            h = h * (self.tok_gate(tok) + self.point_gate(x))
+        return self.out(h)  # (n, l_f, m_r)

@@ -1,0 +1,142 @@
+"""NVFormer (NPC paper, section II-D), split the way the truck runs it.
+
+Read bottom-up: ``NVFormer.forward`` = ``step(context(samples), latest, futures)``.
+
+- ``context(samples)``: the Sample Former. Each of the p sample primitives (l_h x m) is
+  embedded (linear + positional encoding) and encoded by n_s Transformer encoder layers
+  (shared weights, the p primitives as a batch), then a fully connected layer over the
+  primitive axis reduces the p x l_h encoded points to l_h context tokens. Runs once per
+  sample-primitive refresh (about every 100 km) on the truck; its output is cached.
+- ``step(ctx, latest, futures)``: the Inference Former encodes the latest l_h x m points
+  once; the memory is [context tokens ; latest tokens] (2 l_h x d) with batch 1, shared
+  by all n candidate futures (never tiled). The decoder's queries are the embedded
+  future (v, a, theta) l_f x 3 with a causal sequence mask; cross-attention reads the
+  shared memory; a per-point head (``PointHead``: the token's output + the point's own
+  known inputs) gives (T, S, f) per future point.
+
+All tensors are normalised to [0, 1] (see ``models.normalize``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from models.config import NVFormerConfig
+from models.layers import Decoder, Embedding, Encoder, PointHead
+
+
+class SampleFormer(nn.Module):
+    """(B, p, l_h, m) sample primitives -> (B, l_h, d) context tokens."""
+
+    def __init__(self, cfg: NVFormerConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.embed = Embedding(cfg.m, cfg.d_model, cfg.patch)
+        self.encoder = Encoder(
+            cfg.n_sample_layers, cfg.d_model, cfg.n_heads, cfg.ff_mult, cfg.dropout
+        )
+        # FC over the primitive axis: p encoded values of one position -> one token
+        self.reduce = nn.Linear(cfg.p * cfg.d_model, cfg.d_model)
+        self.norm = nn.LayerNorm(cfg.d_model)
+
+    def forward(self, samples: torch.Tensor) -> torch.Tensor:
+        p, d = self.cfg.p, self.cfg.d_model
+        k = self.cfg.l_h // self.cfg.patch  # tokens per primitive
+        x = samples.reshape(-1, self.cfg.l_h, self.cfg.m)  # (B*p, l_h, m)
+        x = self.encoder(self.embed(x))  # (B*p, k, d)
+        x = x.reshape(-1, p, k, d).transpose(1, 2)  # (B, k, p, d)
+        x = x.reshape(-1, k, p * d)  # (B, k, p*d)
+        return self.norm(self.reduce(x))  # (B, k, d)
+
+
+class InferenceDecoder(nn.Module):
+    """Inference Former + decoder + head; also the whole Transformer baseline.
+
+    ``forward(latest (B_m, l_h, m), futures (n, l_f, m_f), ctx (B_m, L_c, d) | None)``
+    -> (n, l_f, m_r), with B_m = 1 (shared by n candidates) or B_m = n.
+    """
+
+    def __init__(
+        self,
+        d_model: int,
+        n_heads: int,
+        n_encoder_layers: int,
+        n_decoder_layers: int,
+        ff_mult: int,
+        dropout: float,
+        l_h: int,
+        l_f: int,
+        m: int,
+        m_f: int,
+        m_r: int,
+        patch: int = 1,
+        point_gate: bool = False,
+    ) -> None:
+        super().__init__()
+        if l_f % patch or l_h % patch:
+            raise ValueError(f"patch {patch} must divide l_h {l_h} and l_f {l_f}")
+        self.l_f, self.m_r = l_f, m_r
+        self.embed_latest = Embedding(m, d_model, patch)
+        self.encoder = Encoder(n_encoder_layers, d_model, n_heads, ff_mult, dropout)
+        # one decoder query per `patch` future points; positions continue the history
+        self.embed_future = Embedding(m_f, d_model, patch, offset=l_h // patch)
+        self.decoder = Decoder(n_decoder_layers, d_model, n_heads, ff_mult, dropout, l_f // patch)
+        self.head = PointHead(d_model, m_f, m_r, patch, point_gate)
+
+    def forward(
+        self, latest: torch.Tensor, futures: torch.Tensor, ctx: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        mem = self.encoder(self.embed_latest(latest))  # (B_m, l_h/patch, d), once
+        if ctx is not None:
+            mem = torch.cat([ctx, mem], dim=1)  # (B_m, 2 l_h/patch, d)
+        q = self.embed_future(futures)  # (n, k = l_f/patch, d)
+        y = self.decoder(q, mem)  # (n, k, d); memory broadcast when B_m = 1
+        return self.head(y, futures)  # (n, l_f, m_r)
+
+
+class NVFormer(nn.Module):
+    def __init__(self, cfg: NVFormerConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.sample_former = SampleFormer(cfg)
+        self.inference = InferenceDecoder(
+            cfg.d_model,
+            cfg.n_heads,
+            cfg.n_inference_layers,
+            cfg.n_decoder_layers,
+            cfg.ff_mult,
+            cfg.dropout,
+            cfg.l_h,
+            cfg.l_f,
+            cfg.m,
+            cfg.m_f,
+            cfg.m_r,
+            cfg.patch,
+            cfg.point_gate,
+        )
+
+    def context(self, samples: torch.Tensor) -> torch.Tensor:
+        """(B, p, l_h, m) -> (B, l_h, d): run once per sample-primitive refresh."""
+        return self.sample_former(samples)
+
+    def step(self, ctx: torch.Tensor, latest: torch.Tensor, futures: torch.Tensor) -> torch.Tensor:
+        """ctx (B_m, l_h, d), latest (B_m, l_h, m), futures (n, l_f, m_f) -> (n, l_f, m_r)."""
+        return self.inference(latest, futures, ctx)
+
+    def forward(
+        self,
+        samples: torch.Tensor,
+        latest: torch.Tensor,
+        futures: torch.Tensor,
+        set_index: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Training/unsplit form: latest and futures have batch B -> (B, l_f, m_r).
+
+        samples is (B, p, l_h, m), or with ``set_index`` (B,) the U distinct sample sets
+        (U, p, l_h, m) of the batch: the Sample Former then runs U times, not B.
+        """
+        ctx = self.context(samples)  # (B or U, l_h/patch, d)
+        if set_index is not None:
+            ctx = ctx[set_index]  # (B, l_h/patch, d)
+        return self.step(ctx, latest, futures)

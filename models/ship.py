@@ -1,0 +1,78 @@
+"""Build the shipped models: ``python -m models.ship --data data/fleet --out models/artifacts``.
+
+The documented rebuild of ``models/artifacts/``: builds (or reuses) the window cache,
+trains NVFormer, the Transformer and the LSTM one after the other within a total time
+budget (default 2 h on 2 cores; early stopping usually ends sooner), exports each to
+``OUT/<kind>/`` (ONNX graphs with metadata, ``model.pt``, ``summary.json``) and writes
+Table I (``npc evaluate``) to ``OUT/table1.json`` and ``OUT/TRAINING.md``.
+Equivalent to, per model::
+
+    npc train --model KIND --data DATA --out WORK/KIND
+    npc export WORK/KIND/model.pt --out OUT/KIND
+    npc evaluate --models OUT --data DATA --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+
+from models.config import TrainConfig, config_for
+from models.dataset import DatasetConfig, load_windows
+from models.evaluate import evaluate, format_table
+from models.export import export_path
+from models.train import train
+
+log = logging.getLogger(__name__)
+# of the time budget: NVFormer's epochs cost ~2x the Transformer's (the Sample Former)
+SHARE = {"nvformer": 0.55, "transformer": 0.25, "lstm": 0.2}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, required=True, help="fleet directory (npc fleet)")
+    ap.add_argument("--out", type=Path, default=Path("models/artifacts"))
+    ap.add_argument("--work", type=Path, default=Path("out/train"), help="checkpoints")
+    ap.add_argument("--budget", type=float, default=7200.0, help="total training seconds")
+    ap.add_argument("--epochs", type=int, default=TrainConfig().epochs)
+    ap.add_argument("--stride", type=int, default=10, help="points between windows (500 m)")
+    ap.add_argument("--models", nargs="+", default=list(SHARE), choices=list(SHARE))
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    t0 = time.monotonic()
+    ws = load_windows(args.data, DatasetConfig(stride=args.stride))
+    log.info("data: %s", json.dumps(ws.summary()["splits"]))
+    total_share = sum(SHARE[k] for k in args.models)
+    for kind in args.models:
+        limit = args.budget * SHARE[kind] / total_share
+        tcfg = TrainConfig(epochs=args.epochs, time_limit_s=limit)
+        train(kind, ws, args.work / kind, tcfg, config_for(kind), progress=not args.no_progress)
+        export_path(args.work / kind / "model.pt", args.out / kind)
+    results = evaluate(args.out, args.data)
+    (args.out / "table1.json").write_text(json.dumps(results, indent=2) + "\n")
+    lines = ["# Shipped models: training summary", "",
+             f"Built by `python -m models.ship --data {args.data} --out {args.out} --budget "
+             f"{args.budget:.0f} --stride {args.stride}` in {time.monotonic() - t0:.0f} s.", "",
+             "```", format_table(results), "```", ""]
+    for kind in args.models:
+        s = json.loads((args.out / kind / "summary.json").read_text())
+        tr = s["training"]
+        lines.append(f"- {kind}: {tr['epochs_run']} epochs ({tr['stopped']}), best epoch "
+                     f"{tr['best_epoch']}, val loss {tr['best_val_loss']:.6f}, final train "
+                     f"loss {tr['final_train_loss']:.6f}, {tr['time_s']:.0f} s, "
+                     f"version {s['model_version']}")
+    sp = ws.summary()
+    lines += ["", f"Data: {sp['trips']} trips, {sp['km']} km, {sp['windows']} windows "
+              f"(digest {sp['digest']}); splits: {json.dumps(sp['splits'])}", ""]
+    (args.out / "TRAINING.md").write_text("\n".join(lines))
+    print(format_table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

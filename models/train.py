@@ -1,0 +1,401 @@
+"""``npc train --model nvformer|lstm|transformer --data DIR --out DIR``.
+
+One loop for the three models: Adam, MSE on the normalised (T, S, f) of the future,
+linear warm-up then cosine decay (per step), validation every epoch, early stopping on
+the validation loss, seeds, a tqdm progress bar. Checkpoints carry their config, the
+normalisation (training split only) and a data summary: ``OUT/model.pt`` is the best
+epoch, ``OUT/last.pt`` the latest. Under ``torchrun`` (env ``WORLD_SIZE`` > 1) it runs
+DistributedDataParallel (gloo on CPU, nccl when CUDA is there): each rank trains on
+its own shard of every epoch's permutation, validation losses are all-reduced so every
+rank takes the same early-stopping decision, rank 0 writes the files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from gateway.errors import ConfigError, InputFormatError, NpcError
+from gateway.features import I_F, I_S, I_T
+from gateway.predict import Normalization
+from models.baselines import build_model
+from models.checkpoint import Checkpoint, save_checkpoint
+from models.config import ModelConfig, TrainConfig, config_for
+from models.dataset import DatasetConfig, WindowSet, fit_normalization_arrays, load_windows
+from models.train_args import add_arguments
+
+log = logging.getLogger(__name__)
+PRED = [I_T, I_S, I_F]
+
+
+@dataclass
+class Dist:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.world > 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed() -> Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return Dist()
+    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    if not dist.is_initialized():
+        dist.init_process_group(backend=backend)
+    return Dist(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")))
+
+
+class TensorWindows:
+    """A WindowSet as normalised torch tensors with vectorised batch gathering."""
+
+    def __init__(self, ws: WindowSet, norm: Normalization, device: torch.device) -> None:
+        lo = torch.tensor(norm.lo, dtype=torch.float32)
+        span = torch.tensor(norm.span, dtype=torch.float32)
+        self.points = ((torch.from_numpy(ws.points).float() - lo) / span).to(device)
+        self.sets = ((torch.from_numpy(ws.sample_sets).float() - lo) / span).to(device)
+        self.start = torch.from_numpy(ws.start).long().to(device)
+        self.set_index = torch.from_numpy(ws.set_index).long().to(device)
+        self.l_h, self.l_f = ws.config.l_h, ws.config.l_f
+        self.ar_h = torch.arange(self.l_h, device=device)
+        self.ar_f = torch.arange(self.l_f, device=device) + self.l_h
+
+    def batch(self, idx: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """-> sets (U,p,l_h,6), set index (B,) into them, latest (B,l_h,6), futures
+        (B,l_f,3), target (B,l_f,3); U = distinct sample sets in the batch."""
+        s = self.start[idx]
+        latest = self.points[s[:, None] + self.ar_h]
+        future = self.points[s[:, None] + self.ar_f]
+        uniq, inverse = torch.unique(self.set_index[idx], return_inverse=True)
+        return self.sets[uniq], inverse, latest, future[..., :3], future[..., 3:]
+
+
+def lr_at(step: int, steps_per_epoch: int, cfg: TrainConfig, lr: float,
+          schedule: tuple[int, int] | None = None) -> float:
+    """Linear warm-up, then cosine decay to ``min_lr_frac`` at the last scheduled epoch.
+
+    ``schedule`` = (warm-up epochs, total epochs); default (cfg.warmup_epochs, cfg.epochs).
+    """
+    warm_epochs, total_epochs = schedule or (cfg.warmup_epochs, cfg.epochs)
+    warm = max(1, warm_epochs * steps_per_epoch)
+    if step < warm:
+        return lr * (step + 1) / warm
+    total = max(warm + 1, total_epochs * steps_per_epoch)
+    frac = min(1.0, (step - warm) / (total - warm))
+    return lr * (cfg.min_lr_frac + (1 - cfg.min_lr_frac) * 0.5 * (1 + math.cos(math.pi * frac)))
+
+
+def grouped_order(idx: np.ndarray, set_index: np.ndarray, group: int,
+                  rng: np.random.Generator) -> np.ndarray:
+    """A random order of ``idx`` in runs of ``group`` windows that share a sample set."""
+    idx = idx[rng.permutation(idx.size)]
+    if group <= 1 or idx.size == 0:
+        return idx
+    idx = idx[np.argsort(set_index[idx], kind="stable")]  # by set, random within a set
+    sets = set_index[idx]
+    new_set = np.concatenate(([True], sets[1:] != sets[:-1]))
+    run_start = np.maximum.accumulate(np.where(new_set, np.arange(idx.size), 0))
+    cut = new_set | ((np.arange(idx.size) - run_start) % group == 0)
+    groups = np.split(idx, np.flatnonzero(cut)[1:])
+    return np.concatenate([groups[k] for k in rng.permutation(len(groups))])
+
+
+def _shard(idx: np.ndarray, d: Dist, rng: np.random.Generator | None,
+           set_index: np.ndarray | None = None, group: int = 1) -> np.ndarray:
+    if rng is None:
+        order = idx
+    elif set_index is not None:
+        order = grouped_order(idx, set_index, group, rng)
+    else:
+        order = idx[rng.permutation(idx.size)]
+    if d.enabled:
+        usable = (order.size // d.world) * d.world if order.size >= d.world else order.size
+        order = order[:usable][d.rank :: d.world] if usable else order[d.rank :: d.world]
+    return order
+
+
+@torch.no_grad()
+def evaluate_loss(model: nn.Module, data: TensorWindows, idx: np.ndarray, batch: int,
+                  d: Dist) -> float:
+    model.eval()
+    total = torch.zeros(2, dtype=torch.float64)
+    shard = _shard(idx, d, None)
+    for k in range(0, shard.size, batch):
+        b = torch.from_numpy(shard[k : k + batch]).to(data.start.device)
+        sets, inverse, latest, futures, target = data.batch(b)
+        out = model(sets, latest, futures, inverse)
+        total[0] += float(((out - target) ** 2).mean(dim=(1, 2)).sum())
+        total[1] += b.numel()
+    if d.enabled:
+        dist.all_reduce(total)
+    return float(total[0] / max(1.0, float(total[1])))
+
+
+def train(
+    kind: str,
+    ws: WindowSet,
+    out_dir: Path,
+    tcfg: TrainConfig,
+    model_cfg: ModelConfig | None = None,
+    *,
+    progress: bool = True,
+    d: Dist | None = None,
+) -> dict[str, Any]:
+    d = d or Dist()
+    threads = tcfg.threads or max(1, (os.cpu_count() or 1) // d.world)
+    torch.set_num_threads(threads)
+    torch.manual_seed(tcfg.seed + d.rank)
+    rng = np.random.default_rng(tcfg.seed)  # same permutation on every rank
+    device = torch.device(f"cuda:{d.local_rank}" if torch.cuda.is_available() else "cpu")
+    cfg = model_cfg or config_for(kind)
+    train_idx, val_idx = ws.indices("train"), ws.indices("val")
+    if train_idx.size == 0 or val_idx.size == 0:
+        raise InputFormatError(
+            f"need training and validation windows, got {train_idx.size} and {val_idx.size}"
+        )
+    if tcfg.max_train_windows and train_idx.size > tcfg.max_train_windows:
+        train_idx = np.sort(
+            np.random.default_rng(tcfg.seed).choice(train_idx, tcfg.max_train_windows, False)
+        )
+    norm = Normalization(*fit_normalization_arrays(ws.train_points()))
+    data = TensorWindows(ws, norm, device)
+    torch.manual_seed(tcfg.seed)  # identical initial weights on every rank
+    model = build_model(cfg).to(device)
+    net: nn.Module = model
+    if d.enabled:
+        net = nn.parallel.DistributedDataParallel(
+            model, device_ids=[d.local_rank] if device.type == "cuda" else None
+        )
+    lr = tcfg.lr if tcfg.lr is not None else tcfg.lr_by_kind[cfg.kind]
+    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=tcfg.weight_decay)
+    per_rank = _shard(train_idx, d, None).size
+    steps_per_epoch = max(1, math.ceil(per_rank / tcfg.batch_size))
+    data_summary = ws.summary()
+    if tcfg.max_train_windows:
+        data_summary["train_windows_used"] = int(train_idx.size)
+    history: list[dict[str, float]] = []
+    best = (math.inf, -1)
+    stale = 0
+    step = 0
+    t0 = time.monotonic()
+    if d.main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        log.info("%s: %d params, %d train / %d val windows, world %d, %d threads",
+                 cfg.kind, sum(p.numel() for p in model.parameters()), train_idx.size,
+                 val_idx.size, d.world, threads)
+    bar_total = tcfg.epochs * steps_per_epoch
+    bar = None
+    if progress and d.main:
+        from tqdm import tqdm
+
+        bar = tqdm(total=bar_total, desc=f"train {cfg.kind}", unit="batch", file=sys.stderr,
+                   dynamic_ncols=True)
+    stop_reason = "epochs"
+    schedule = (tcfg.warmup_epochs, tcfg.epochs)
+    for epoch in range(tcfg.epochs):
+        net.train()
+        shard = _shard(train_idx, d, rng, ws.set_index, tcfg.group)
+        loss_sum, seen = 0.0, 0
+        for k in range(steps_per_epoch):
+            b_np = shard[k * tcfg.batch_size : (k + 1) * tcfg.batch_size]
+            if b_np.size == 0:
+                break
+            for group in opt.param_groups:
+                group["lr"] = lr_at(step, steps_per_epoch, tcfg, lr, schedule)
+            sets, inverse, latest, futures, target = data.batch(torch.from_numpy(b_np).to(device))
+            out = net(sets, latest, futures, inverse)
+            loss = nn.functional.mse_loss(out, target)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if tcfg.grad_clip > 0:
+                nn.utils.clip_grad_norm_(net.parameters(), tcfg.grad_clip)
+            opt.step()
+            step += 1
+            loss_sum += float(loss.detach()) * b_np.size
+            seen += b_np.size
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(epoch=epoch + 1, loss=f"{loss_sum / seen:.5f}")
+        train_loss = loss_sum / max(1, seen)
+        if d.enabled:
+            t = torch.tensor([loss_sum, float(seen)], dtype=torch.float64)
+            dist.all_reduce(t)
+            train_loss = float(t[0] / max(1.0, float(t[1])))
+        val_loss = evaluate_loss(model, data, val_idx, 4 * tcfg.batch_size, d)
+        elapsed = time.monotonic() - t0
+        if tcfg.time_limit_s:  # re-fit as epochs slow down (shared machines): only shrinks
+            schedule = _fit_schedule(tcfg, elapsed, d, epoch + 1, schedule)
+        history.append({"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
+                        "lr": opt.param_groups[0]["lr"], "time_s": round(elapsed, 2)})
+        improved = val_loss < best[0] - tcfg.min_delta
+        if improved:
+            best, stale = (val_loss, epoch + 1), 0
+        else:
+            stale += 1
+        if d.main:
+            if bar is not None:
+                bar.set_postfix(epoch=epoch + 1, loss=f"{train_loss:.5f}", val=f"{val_loss:.5f}")
+            log.info("epoch %d train %.6f val %.6f%s", epoch + 1, train_loss, val_loss,
+                     " *" if improved else "")
+            summary = _train_summary(tcfg, history, best, elapsed, d, threads, "running",
+                                     schedule)
+            ckpt = Checkpoint(cfg, model.state_dict(), norm, data_summary, summary)
+            save_checkpoint(ckpt, out_dir / "last.pt")
+            if improved:
+                save_checkpoint(ckpt, out_dir / "model.pt")
+        if stale >= tcfg.patience:
+            stop_reason = f"early stop: no better validation loss for {tcfg.patience} epochs"
+            break
+        if tcfg.time_limit_s and elapsed >= tcfg.time_limit_s:
+            stop_reason = f"time limit {tcfg.time_limit_s:.0f} s"
+            break
+    if bar is not None:
+        bar.close()
+    elapsed = time.monotonic() - t0
+    summary = _train_summary(tcfg, history, best, elapsed, d, threads, stop_reason, schedule)
+    if d.main:
+        from models.checkpoint import load_checkpoint
+
+        best_ckpt = load_checkpoint(out_dir / "model.pt")
+        best_ckpt.train_summary = summary
+        save_checkpoint(best_ckpt, out_dir / "model.pt")
+        (out_dir / "train_summary.json").write_text(
+            json.dumps({"model": asdict(cfg), "training": summary, "data": data_summary},
+                       indent=2) + "\n"
+        )
+    return summary
+
+
+def _fit_schedule(tcfg: TrainConfig, elapsed: float, d: Dist, done: int = 1,
+                  current: tuple[int, int] | None = None) -> tuple[int, int]:
+    """(warm-up, total) epochs that fit the time limit, from the mean epoch time so far.
+
+    The cosine decay then ends when the time runs out instead of being cut off at a high
+    learning rate. The first fit sets the warm-up (its configured length, at most a fifth
+    of a shortened schedule); later fits only shorten the total. All ranks agree (the
+    smallest estimate wins).
+    """
+    per_epoch = max(elapsed / max(done, 1), 1e-6)
+    fit = max(2, done + int(max(0.0, tcfg.time_limit_s - elapsed) / per_epoch))
+    if d.enabled:
+        t = torch.tensor([fit], dtype=torch.int64)
+        dist.all_reduce(t, op=dist.ReduceOp.MIN)
+        fit = int(t[0])
+    if current is not None and done > 1:
+        warm, total = current[0], min(current[1], max(fit, warm_total_floor(current)))
+    else:
+        total = min(tcfg.epochs, fit)
+        warm = tcfg.warmup_epochs if total >= tcfg.epochs else min(
+            tcfg.warmup_epochs, max(1, total // 5))
+    if current is None or (warm, total) != current:
+        log.info("schedule: %d warm-up epochs of %d (time limit %.0f s)", warm, total,
+                 tcfg.time_limit_s)
+    return warm, total
+
+
+def warm_total_floor(schedule: tuple[int, int]) -> int:
+    """A re-fitted schedule never ends inside its warm-up."""
+    return schedule[0] + 1
+
+
+def _train_summary(tcfg: TrainConfig, history: list[dict[str, float]], best: tuple[float, int],
+                   elapsed: float, d: Dist, threads: int, stop: str,
+                   schedule: tuple[int, int]) -> dict[str, Any]:
+    return {
+        "train_config": asdict(tcfg),
+        "schedule": {"warmup_epochs": schedule[0], "epochs": schedule[1]},
+        "epochs_run": len(history),
+        "best_epoch": best[1],
+        "best_val_loss": best[0],
+        "final_train_loss": history[-1]["train_loss"] if history else None,
+        "final_val_loss": history[-1]["val_loss"] if history else None,
+        "time_s": round(elapsed, 2),
+        "world_size": d.world,
+        "threads_per_process": threads,
+        "torch": str(torch.__version__),
+        "stopped": stop,
+        "history": history,
+    }
+
+
+# -- CLI ------------------------------------------------------------------------------------
+def parse_overrides(items: list[str], kind: str) -> dict[str, Any]:
+    base = config_for(kind)
+    types = {f.name: type(getattr(base, f.name)) for f in fields(base)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in types:
+            raise ConfigError(f"--set {item!r}: expected FIELD=VALUE with FIELD in {sorted(types)}")
+        if types[key] is bool:
+            if value.lower() not in ("1", "0", "true", "false", "yes", "no"):
+                raise ConfigError(f"--set {item!r}: expected a boolean")
+            out[key] = value.lower() in ("1", "true", "yes")
+        else:
+            out[key] = types[key](value)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    d = init_distributed()
+    try:
+        holdout = None if args.holdout_truck == "none" else args.holdout_truck
+        dcfg = DatasetConfig(stride=args.stride, holdout_truck=holdout, seed=args.seed)
+        if d.main:
+            ws = load_windows(args.data, dcfg)
+        if d.enabled:
+            dist.barrier()  # rank 0 built the cache; the others read it
+        if not d.main:
+            ws = load_windows(args.data, dcfg)
+        tcfg = TrainConfig(
+            epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+            warmup_epochs=args.warmup_epochs, patience=args.patience, seed=args.seed,
+            threads=args.threads, max_train_windows=args.max_train_windows,
+            time_limit_s=args.time_limit,
+        )
+        cfg = config_for(args.model, **parse_overrides(args.set, args.model))
+        summary = train(args.model, ws, args.out, tcfg, cfg,
+                        progress=not args.no_progress, d=d)
+        if d.main:
+            print(json.dumps({k: v for k, v in summary.items() if k != "history"}))
+    finally:
+        if d.enabled and dist.is_initialized():
+            dist.destroy_process_group()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m models.train`` (what ``torchrun`` launches) = ``npc train``."""
+    p = argparse.ArgumentParser(prog="models.train", description=__doc__)
+    add_arguments(p)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return run(args)
+    except NpcError as exc:
+        print(f"models.train: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,162 @@
+"""NVFormer and the baselines: shapes, the split (context/step), the causal mask."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from gateway.errors import ConfigError, ModelError
+from gateway.features import L_F, L_H, M, P
+from models.baselines import LSTMBaseline, TransformerBaseline, build_model
+from models.config import (
+    MODEL_KINDS,
+    LSTMConfig,
+    NVFormerConfig,
+    TransformerConfig,
+    config_for,
+    config_from_dict,
+    to_dict,
+)
+from models.layers import causal_mask
+from models.nvformer import NVFormer
+from tests.model_fixtures import tiny_config
+
+
+def _inputs(b: int, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.rand(b, P, L_H, M, generator=g), torch.rand(b, L_H, M, generator=g),
+            torch.rand(b, L_F, 3, generator=g))
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_forward_shapes(kind: str) -> None:
+    model = build_model(tiny_config(kind)).eval()
+    out = model(*_inputs(3))
+    assert out.shape == (3, L_F, 3)
+    assert torch.isfinite(out).all()
+
+
+def test_build_model_types() -> None:
+    assert isinstance(build_model(NVFormerConfig(d_model=16, n_heads=2)), NVFormer)
+    assert isinstance(build_model(TransformerConfig(d_model=16, n_heads=2)), TransformerBaseline)
+    assert isinstance(build_model(LSTMConfig(d_model=16)), LSTMBaseline)
+    with pytest.raises(TypeError):
+        build_model(object())
+
+
+def test_same_embedding_size_across_models() -> None:
+    widths = {config_for(k).d_model for k in MODEL_KINDS}
+    assert len(widths) == 1
+
+
+def test_context_and_step_shapes() -> None:
+    cfg = tiny_config("nvformer")
+    model = NVFormer(cfg).eval()
+    samples, latest, futures = _inputs(7)
+    ctx = model.context(samples[:1])
+    assert ctx.shape == (1, cfg.l_h // cfg.patch, cfg.d_model)
+    out = model.step(ctx, latest[:1], futures)  # memory batch 1 shared by 7 candidates
+    assert out.shape == (7, L_F, 3)
+
+
+def test_shared_memory_equals_tiled_inputs() -> None:
+    model = NVFormer(tiny_config("nvformer")).eval()
+    samples, latest, futures = _inputs(6)
+    with torch.no_grad():
+        split = model.step(model.context(samples[:1]), latest[:1], futures)
+        tiled = model(samples[:1].expand(6, -1, -1, -1), latest[:1].expand(6, -1, -1), futures)
+    torch.testing.assert_close(split, tiled, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["transformer", "lstm"])
+def test_baseline_shared_latest_equals_tiled(kind: str) -> None:
+    model = build_model(tiny_config(kind)).eval()
+    _, latest, futures = _inputs(5)
+    with torch.no_grad():
+        shared = model.step(latest[:1], futures)
+        tiled = model.step(latest[:1].expand(5, -1, -1), futures)
+    torch.testing.assert_close(shared, tiled, rtol=1e-5, atol=1e-6)
+
+
+def test_set_index_path_equals_full_samples() -> None:
+    model = NVFormer(tiny_config("nvformer")).eval()
+    samples, latest, futures = _inputs(4)
+    sets = samples[:2]
+    index = torch.tensor([0, 1, 1, 0])
+    with torch.no_grad():
+        a = model(sets, latest, futures, index)
+        b = model(sets[index], latest, futures)
+    torch.testing.assert_close(a, b)
+
+
+def test_causal_mask_values() -> None:
+    m = causal_mask(4)
+    assert torch.equal(torch.isinf(m), torch.triu(torch.ones(4, 4, dtype=torch.bool), 1))
+    assert (m[~torch.isinf(m)] == 0).all()
+
+
+@pytest.mark.parametrize("kind", ["nvformer", "transformer", "lstm"])
+def test_decoder_is_causal(kind: str) -> None:
+    """Changing the future from token k on leaves every earlier token's output unchanged."""
+    cfg = tiny_config(kind)
+    model = build_model(cfg).eval()
+    samples, latest, futures = _inputs(1)
+    patch = getattr(cfg, "patch", 1)
+    cut = 4 * patch  # first point of decoder token 4
+    changed = futures.clone()
+    changed[:, cut:] = torch.rand_like(changed[:, cut:])
+    with torch.no_grad():
+        a, b = model(samples, latest, futures), model(samples, latest, changed)
+    torch.testing.assert_close(a[:, :cut], b[:, :cut], rtol=0, atol=1e-6)
+    assert (a[:, cut:] - b[:, cut:]).abs().max() > 1e-4  # the later outputs do see it
+
+
+def test_nvformer_uses_the_sample_primitives() -> None:
+    model = NVFormer(tiny_config("nvformer")).eval()
+    samples, latest, futures = _inputs(1)
+    with torch.no_grad():
+        a = model(samples, latest, futures)
+        b = model(torch.rand_like(samples), latest, futures)
+    assert (a - b).abs().max() > 1e-4
+
+
+def test_baselines_ignore_the_sample_primitives() -> None:
+    for kind in ("transformer", "lstm"):
+        model = build_model(tiny_config(kind)).eval()
+        samples, latest, futures = _inputs(1)
+        with torch.no_grad():
+            torch.testing.assert_close(model(samples, latest, futures),
+                                       model(torch.rand_like(samples), latest, futures))
+
+
+def test_config_roundtrip_and_errors() -> None:
+    for kind in MODEL_KINDS:
+        cfg = config_for(kind, d_model=48)
+        assert config_from_dict(to_dict(cfg)) == cfg
+    with pytest.raises(ConfigError):
+        config_for("gru")
+    with pytest.raises(ConfigError):
+        config_for("nvformer", no_such_field=1)
+    with pytest.raises(ConfigError):
+        config_for("nvformer", d_model=30, n_heads=4)
+    with pytest.raises(ModelError):
+        config_from_dict({"d_model": 16})
+
+
+def test_patch_must_divide_lengths() -> None:
+    with pytest.raises(ValueError):
+        NVFormer(tiny_config("nvformer", patch=7))
+
+
+def test_gated_point_head_is_causal_and_used() -> None:
+    cfg = tiny_config("nvformer", point_gate=True)
+    model = NVFormer(cfg).eval()
+    samples, latest, futures = _inputs(2)
+    cut = 4 * cfg.patch
+    changed = futures.clone()
+    changed[:, cut:] += 0.5
+    with torch.no_grad():
+        a, b = model(samples, latest, futures), model(samples, latest, changed)
+    assert a.shape == (2, L_F, 3)
+    torch.testing.assert_close(a[:, :cut], b[:, :cut], rtol=0, atol=1e-6)
+    assert hasattr(model.inference.head, "tok_gate")

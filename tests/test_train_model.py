@@ -1,0 +1,178 @@
+"""Training: loss goes down, checkpoints carry their config, warm-up, grouping, torchrun."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gateway.errors import ConfigError, InputFormatError, ModelError
+from models.checkpoint import load_checkpoint
+from models.config import TrainConfig
+from models.evaluate import evaluate, format_table
+from models.train import grouped_order, lr_at, parse_overrides, train
+from tests.model_fixtures import (  # noqa: F401
+    quick_train_config,
+    tiny_config,
+    window_file,
+    windows,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def trained(windows, tmp_path_factory):  # noqa: F811
+    """The three tiny models trained for a few epochs (shared by the tests below)."""
+    root = tmp_path_factory.mktemp("models")
+    out = {}
+    for kind in ("nvformer", "transformer", "lstm"):
+        summary = train(kind, windows, root / kind, quick_train_config(epochs=8),
+                        tiny_config(kind), progress=False)
+        out[kind] = summary
+    return root, out
+
+
+def test_training_reduces_loss(trained) -> None:
+    _, summaries = trained
+    for kind, s in summaries.items():
+        hist = s["history"]
+        assert hist[-1]["train_loss"] < 0.7 * hist[0]["train_loss"], kind
+        assert s["best_val_loss"] < hist[0]["val_loss"], kind
+        assert s["epochs_run"] == 8
+
+
+def test_checkpoint_carries_config_norm_and_data(trained, windows) -> None:  # noqa: F811
+    root, _ = trained
+    ckpt = load_checkpoint(root / "nvformer" / "model.pt")
+    assert ckpt.config == tiny_config("nvformer")
+    assert ckpt.data_summary["digest"] == windows.digest()
+    assert ckpt.data_summary["config"]["stride"] == windows.config.stride
+    pts = windows.train_points()
+    np.testing.assert_allclose(ckpt.norm.lo, pts.min(axis=0))
+    assert ckpt.train_summary["best_epoch"] >= 1
+    assert (root / "nvformer" / "last.pt").is_file()
+    summary = json.loads((root / "nvformer" / "train_summary.json").read_text())
+    assert summary["training"]["epochs_run"] == 8
+
+
+def test_evaluate_table(trained, window_file) -> None:  # noqa: F811
+    root, _ = trained
+    results = evaluate(root, window_file)
+    for split in ("test", "holdout"):
+        assert set(results[split]) == {"nvformer", "lstm", "transformer"}
+        for figs in results[split].values():
+            assert all(np.isfinite(v) and v >= 0 for v in figs.values())
+            assert figs["torque_mse"] >= figs["torque_mae"] ** 2 - 1e-9  # Jensen
+    text = format_table(results)
+    assert "held-out truck" in text and "nvformer" in text
+
+
+def test_evaluate_refuses_other_data(trained, tmp_path) -> None:
+    from models.dataset import DatasetConfig, build_windows
+    from tests.synthetic_trips import synthetic_trips
+
+    root, _ = trained
+    other = tmp_path / "other.npz"
+    build_windows(synthetic_trips(3, 3, 7.0, seed=8), DatasetConfig(stride=3)).save(other)
+    with pytest.raises(ModelError, match="other data"):
+        evaluate(root, other)
+
+
+def test_cli_evaluate_json(trained, window_file) -> None:  # noqa: F811
+    root, _ = trained
+    import contextlib
+    import io
+
+    from gateway.cli import main
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["evaluate", "--models", str(root), "--data", str(window_file), "--json"])
+    assert rc == 0
+    last = json.loads(buf.getvalue().strip().splitlines()[-1])
+    assert set(last) == {"nvformer", "lstm", "transformer"}
+    assert set(last["nvformer"]) == {"torque_mae", "torque_mse", "speed_mae", "speed_mse",
+                                     "fuel_mae", "fuel_mse"}
+
+
+def test_warmup_then_decay() -> None:
+    cfg = TrainConfig(epochs=20, warmup_epochs=10)
+    lrs = [lr_at(s, 10, cfg, 1e-3) for s in range(200)]
+    assert lrs[0] < lrs[50] < lrs[99] == pytest.approx(1e-3)
+    assert all(a <= b + 1e-12 for a, b in itertools.pairwise(lrs[:100]))
+    assert lrs[-1] < 0.1 * 1e-3 + 1e-12
+
+
+def test_grouped_order_is_a_permutation_in_set_runs() -> None:
+    rng = np.random.default_rng(0)
+    set_index = np.repeat(np.arange(10), 9)
+    idx = np.arange(set_index.size)
+    order = grouped_order(idx, set_index, 4, rng)
+    assert sorted(order.tolist()) == idx.tolist()
+    runs = np.split(set_index[order], np.flatnonzero(np.diff(set_index[order])) + 1)
+    assert max(len(r) for r in runs) >= 4  # windows of one set come together
+    assert not np.array_equal(order, grouped_order(idx, set_index, 4, np.random.default_rng(1)))
+
+
+def test_no_training_windows_is_an_error(windows) -> None:  # noqa: F811
+    from models.dataset import WindowSet
+
+    empty = WindowSet(windows.points, windows.start[:0], windows.set_index[:0],
+                      windows.sample_sets, windows.trip_index[:0], windows.trips,
+                      windows.config)
+    with pytest.raises(InputFormatError):
+        train("lstm", empty, Path("/nonexistent"), quick_train_config(), tiny_config("lstm"),
+              progress=False)
+
+
+def test_parse_overrides() -> None:
+    assert parse_overrides(["d_model=48", "dropout=0.2"], "nvformer") == {
+        "d_model": 48, "dropout": 0.2}
+    with pytest.raises(ConfigError):
+        parse_overrides(["nope=1"], "lstm")
+
+
+@pytest.mark.timeout(120)
+def test_torchrun_two_processes_gloo(window_file, tmp_path) -> None:  # noqa: F811
+    """DistributedDataParallel through torchrun, 2 CPU processes (gloo)."""
+    out = tmp_path / "ddp"
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+        "-m", "models.train", "--model", "nvformer", "--data", str(window_file),
+        "--out", str(out), "--epochs", "2", "--warmup-epochs", "1", "--batch-size", "64",
+        "--threads", "1", "--no-progress", "--set", "d_model=16", "--set", "n_heads=2",
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=110,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["world_size"] == 2
+    assert summary["epochs_run"] == 2
+    ckpt = load_checkpoint(out / "model.pt")
+    assert ckpt.train_summary["world_size"] == 2
+
+
+def test_time_limited_schedule_ends_its_decay_in_time() -> None:
+    from models.train import Dist, _fit_schedule
+
+    cfg = TrainConfig(epochs=60, warmup_epochs=10, time_limit_s=100.0)
+    assert _fit_schedule(cfg, 10.0, Dist()) == (2, 10)
+    assert _fit_schedule(cfg, 40.0, Dist(), 2, (2, 10)) == (2, 5)  # slower: shorter
+    assert _fit_schedule(cfg, 0.5, Dist()) == (10, 60)  # everything fits: paper warm-up
+    lrs = [lr_at(s, 5, cfg, 1e-3, (2, 10)) for s in range(50)]
+    assert lrs[9] == pytest.approx(1e-3) and lrs[-1] < 0.1e-3
+
+
+def test_parse_bool_override() -> None:
+    assert parse_overrides(["point_gate=1"], "nvformer") == {"point_gate": True}
+    assert parse_overrides(["point_gate=false"], "nvformer") == {"point_gate": False}
+    with pytest.raises(ConfigError):
+        parse_overrides(["point_gate=maybe"], "nvformer")
