@@ -74,7 +74,7 @@ def load_demo_predictor(kind: str) -> tuple[Any, str]:
             "export it (`npc train`, `npc export`), or run `npc demo --predictor "
             "test-double` to exercise the loop with the physics test double (not NPC)")
     p = load_predictor(d, threads=1, spinning=False)
-    return p, f"onnx {p.info.model_kind} {p.info.model_id} ({d})"
+    return p, f"onnx {p.info.kind} {p.info.model_id[:8]} ({d.name})"
 
 
 def demo_config(target: float = TARGET_MPS, predictor: str = "onnx") -> Any:
