@@ -33,7 +33,9 @@ class IdentityConfig:
 
 
 @dataclass(frozen=True, slots=True)
-class TrustConfig:
+class TrustSection:
+    """The [trust] section; turned into ``gateway.j1939.trust.TrustConfig`` by the core."""
+
     engine: tuple[int, ...] = (0x00,)  # SAs trusted for EEC1/EEC2/LFE1/EC1
     transmission: tuple[int, ...] = (0x03,)  # SAs trusted for ETC2
     # SAs trusted for CCVS1 (0x31: the cab controller sends the brake/clutch switches)
@@ -91,7 +93,7 @@ class RuntimeConfig:
 class GatewayConfig:
     bus: BusConfig = field(default_factory=BusConfig)
     identity: IdentityConfig = field(default_factory=IdentityConfig)
-    trust: TrustConfig = field(default_factory=TrustConfig)
+    trust: TrustSection = field(default_factory=TrustSection)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
