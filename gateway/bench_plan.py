@@ -30,6 +30,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--iterations", type=int, default=200, help="timed steps")
     parser.add_argument("--warmup", type=int, default=10, help="untimed steps first")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    parser.add_argument("--naive-iterations", type=int, default=30,
+                        help="timed steps of the unsplit model (for speedup_vs_naive)")
+
+
+def _model_dir(args: argparse.Namespace) -> Any:
+    from gateway.predict import default_model_dir
+
+    return args.model or default_model_dir()
 
 
 def _predictor(args: argparse.Namespace) -> tuple[Any, str]:
@@ -38,12 +46,12 @@ def _predictor(args: argparse.Namespace) -> tuple[Any, str]:
     if args.test_double:
         return PhysicsTestDoublePredictor(), "test-double"
     try:
-        from gateway.predict import default_model_dir, load_predictor
+        from gateway.predict import load_predictor
     except ImportError:  # pragma: no cover - the model part is optional
         if args.model:
             raise
         return PhysicsTestDoublePredictor(), "test-double"
-    model_dir = args.model or default_model_dir()
+    model_dir = _model_dir(args)
     if args.model is None and not (model_dir / "step.onnx").is_file():
         return PhysicsTestDoublePredictor(), "test-double"
     pred = load_predictor(model_dir, threads=args.threads)  # ModelError when unusable
@@ -87,11 +95,7 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
     refresh_ms = (time.perf_counter() - t0) * 1e3
     for _ in range(args.warmup):
         planner.plan(0.0, store, v_now, s_now=s_now)
-    ms = np.empty(args.iterations)
-    for k in range(args.iterations):
-        t0 = time.perf_counter()
-        planner.plan(0.01 * k, store, v_now, s_now=s_now)
-        ms[k] = (time.perf_counter() - t0) * 1e3
+    ms = _time_steps(planner, store, v_now, s_now, args.iterations)
 
     # where the time goes (same inputs, each part alone)
     la = planner.route.lookahead(s_now) if planner.route is not None else None
@@ -127,4 +131,23 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
     }
     for key, vals in parts.items():
         figures[f"{key}_p50_ms"] = _percentile(np.array(vals), 50)
+    if name.startswith("onnx") and args.naive_iterations > 0:
+        # the baseline: the whole unsplit model on every candidate, same inputs, same run
+        from gateway.predict import load_predictor
+
+        naive = load_predictor(_model_dir(args), threads=args.threads, naive=True)
+        naive_planner = Planner(naive, RouteTracker(route), futures=FutureConfig(x=x))
+        naive_planner.plan(0.0, store, v_now, s_now=s_now)
+        naive_ms = _time_steps(naive_planner, store, v_now, s_now, args.naive_iterations)
+        figures["naive_p50_ms"] = _percentile(naive_ms, 50)
+        figures["speedup_vs_naive"] = figures["naive_p50_ms"] / float(figures["p50_ms"])
     return figures
+
+
+def _time_steps(planner: Any, store: Any, v_now: float, s_now: float, n: int) -> np.ndarray:
+    ms = np.empty(n)
+    for k in range(n):
+        t0 = time.perf_counter()
+        planner.plan(0.01 * k, store, v_now, s_now=s_now)
+        ms[k] = (time.perf_counter() - t0) * 1e3
+    return ms

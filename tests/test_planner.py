@@ -123,3 +123,16 @@ def test_bench_plan_reports_test_double():
                                      "--warmup", "1", "--test-double"]))
     assert figures["predictor"] == "test-double" and figures["candidates"] == 100
     assert 0 < figures["p50_ms"] <= figures["p99_ms"]
+
+
+def test_bench_plan_with_shipped_model_measures_speedup_vs_naive():
+    from gateway.predict import default_model_dir
+
+    if not (default_model_dir() / "full.onnx").is_file():
+        pytest.skip("no shipped NVFormer in models/artifacts/nvformer")
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    figures = run(parser.parse_args(["--candidates", "100", "--iterations", "5",
+                                     "--warmup", "1", "--naive-iterations", "3"]))
+    assert str(figures["predictor"]).startswith("onnx:nvformer")
+    assert figures["naive_p50_ms"] > 0 and figures["speedup_vs_naive"] > 1.0
