@@ -10,9 +10,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import platform
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from gateway.errors import ConfigError
@@ -24,7 +26,11 @@ BENCHMARKS: dict[str, str] = {
     "replay": "replay.bench_replay",
     "plan": "gateway.bench_plan",
     "tsc1": "gateway.bench_tsc1",
+    "pcc": "gateway.bench_pcc",
 }
+
+README_START = "<!-- npc bench: start -->"
+README_END = "<!-- npc bench: end -->"
 
 
 def _load(name: str) -> Any | None:
@@ -45,6 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("bench", help="run benchmarks and print their figures")
     bench_sub = parser.add_subparsers(dest="bench_name", metavar="NAME")
     parser.add_argument("--json", action="store_true", help="last line: JSON figures")
+    parser.add_argument("--readme", metavar="PATH", default=None,
+                        help="write the table of all figures into PATH (README.md) between "
+                             f"the markers {README_START!r} and {README_END!r}")
     parser.set_defaults(func=_run_all)
     for name in BENCHMARKS:
         module = _load(name)
@@ -87,6 +96,30 @@ def _run_all(args: argparse.Namespace) -> int:
         figures = module.run(parser.parse_args([]))
         results[name] = figures
         _print(name, figures, as_json=args.json)
+    if args.readme:
+        write_readme_table(args.readme, results)
     if args.json:
         print(json.dumps({"machine": machine_name(), "benchmarks": results}))
     return 0
+
+
+def markdown_table(results: dict[str, dict[str, Any]]) -> str:
+    """One markdown table of every benchmark's figures, with the machine named."""
+    lines = [f"Machine: {machine_name()}, {os.cpu_count()} CPUs; `npc bench --readme README.md`.",
+             "", "| benchmark | figure | value |", "|---|---|---|"]
+    for name, figures in results.items():
+        for key, value in figures.items():
+            text = f"{value:.4g}" if isinstance(value, float) else str(value)
+            lines.append(f"| {name} | {key} | {text} |")
+    return "\n".join(lines)
+
+
+def write_readme_table(path: str, results: dict[str, dict[str, Any]]) -> None:
+    """Replace the text between the README markers with the table (markers must exist)."""
+    readme = Path(path)
+    text = readme.read_text(encoding="utf-8")
+    start, end = text.find(README_START), text.find(README_END)
+    if start < 0 or end < start:
+        raise ConfigError(f"{path}: expected the markers {README_START!r} and {README_END!r}")
+    body = text[: start + len(README_START)] + "\n" + markdown_table(results) + "\n"
+    readme.write_text(body + text[end:], encoding="utf-8")

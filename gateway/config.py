@@ -46,6 +46,7 @@ class TrustSection:
 @dataclass(frozen=True, slots=True)
 class PlannerConfig:
     planner: str = "npc"  # "npc" (neural) or "pcc" (physics DP baseline)
+    pcc_mass_kg: float = 40000.0  # PCC only: the mass estimate (from the ECU or the operator)
     model_dir: str = ""  # directory with the ONNX files; empty = shipped model
     route: str = ""  # route file (CSV s,z or s,altitude [,speed_limit]); empty = none (passive)
     route_offset_m: float = 0.0  # route distance at the gateway's start (trip distance 0)
@@ -113,6 +114,8 @@ class GatewayConfig:
                "planner.target_speed_mps", f"{lim.min_speed_mps}..{lim.max_speed_mps} m/s",
                p.target_speed_mps)
         _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)
+        _check(10_000 <= p.pcc_mass_kg <= 60_000, "planner.pcc_mass_kg", "10000..60000 kg",
+               p.pcc_mass_kg)
         _check(0 < p.v_d <= 10, "planner.v_d", "0 < v_d <= 10 m/s", p.v_d)
         _check(0 < p.plan_timeout_s <= 10, "planner.plan_timeout_s", "0 < t <= 10 s",
                p.plan_timeout_s)

@@ -151,17 +151,9 @@ def load_model(config: GatewayConfig) -> Any:
 
 
 def pcc_planner_factory() -> Any:
-    try:
-        from gateway import pcc  # type: ignore[attr-defined]
-    except ModuleNotFoundError as exc:
-        if exc.name in ("gateway.pcc",):
-            raise ConfigError("invalid configuration planner.planner: 'pcc' is not available "
-                              "in this build (gateway.pcc is missing); use 'npc'") from None
-        raise
-    factory = getattr(pcc, "build_planner", None)
-    if factory is None:
-        raise ConfigError("planner 'pcc': gateway.pcc has no build_planner(config, route)")
-    return factory
+    from gateway import pcc
+
+    return pcc.build_planner
 
 
 def load_route(config: GatewayConfig) -> Any:

@@ -68,14 +68,12 @@ def test_missing_route_and_model_both_reported(tmp_path):
     assert any("no route configured" in r for r in reasons)
 
 
-def test_pcc_absent_is_a_clear_error():
-    try:
-        import gateway.pcc  # type: ignore[import-not-found]  # noqa: F401
-    except ModuleNotFoundError:
-        with pytest.raises(ConfigError, match="pcc"):
-            build_core(config_from_args(parse("--planner", "pcc")))
-    else:
-        pytest.skip("gateway.pcc exists in this build")
+def test_pcc_planner_builds_an_active_core_without_a_model(tmp_path):
+    route = tmp_path / "route.csv"
+    route.write_text(write_route_csv_rows(demo_route()))
+    core, reasons = build_core(config_from_args(parse("--planner", "pcc", "--route",
+                                                      str(route))))
+    assert reasons == [] and not core.passive
 
 
 def test_sender_keeps_absolute_deadlines():
