@@ -21,21 +21,7 @@ class TransformerBaseline(nn.Module):
     def __init__(self, cfg: TransformerConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.net = InferenceDecoder(
-            cfg.d_model,
-            cfg.n_heads,
-            cfg.n_encoder_layers,
-            cfg.n_decoder_layers,
-            cfg.ff_mult,
-            cfg.dropout,
-            cfg.l_h,
-            cfg.l_f,
-            cfg.m,
-            cfg.m_f,
-            cfg.m_r,
-            cfg.patch,
-            cfg.point_gate,
-        )
+        self.net = InferenceDecoder.from_config(cfg, cfg.n_encoder_layers)
 
     def step(self, latest: torch.Tensor, futures: torch.Tensor) -> torch.Tensor:
         return self.net(latest, futures)  # (n, l_f, m_r)

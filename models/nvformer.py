@@ -22,7 +22,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from models.config import NVFormerConfig
+from models.config import NVFormerConfig, TransformerConfig
 from models.layers import Decoder, Embedding, Encoder, PointHead
 
 
@@ -84,6 +84,14 @@ class InferenceDecoder(nn.Module):
         self.decoder = Decoder(n_decoder_layers, d_model, n_heads, ff_mult, dropout, l_f // patch)
         self.head = PointHead(d_model, m_f, m_r, patch, point_gate)
 
+    @classmethod
+    def from_config(cls, cfg: NVFormerConfig | TransformerConfig, n_encoder_layers: int
+                    ) -> InferenceDecoder:
+        """Built from a model config (NVFormer's or the Transformer baseline's)."""
+        return cls(cfg.d_model, cfg.n_heads, n_encoder_layers, cfg.n_decoder_layers,
+                   cfg.ff_mult, cfg.dropout, cfg.l_h, cfg.l_f, cfg.m, cfg.m_f, cfg.m_r,
+                   cfg.patch, cfg.point_gate)
+
     def forward(
         self, latest: torch.Tensor, futures: torch.Tensor, ctx: torch.Tensor | None = None
     ) -> torch.Tensor:
@@ -100,21 +108,7 @@ class NVFormer(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.sample_former = SampleFormer(cfg)
-        self.inference = InferenceDecoder(
-            cfg.d_model,
-            cfg.n_heads,
-            cfg.n_inference_layers,
-            cfg.n_decoder_layers,
-            cfg.ff_mult,
-            cfg.dropout,
-            cfg.l_h,
-            cfg.l_f,
-            cfg.m,
-            cfg.m_f,
-            cfg.m_r,
-            cfg.patch,
-            cfg.point_gate,
-        )
+        self.inference = InferenceDecoder.from_config(cfg, cfg.n_inference_layers)
 
     def context(self, samples: torch.Tensor) -> torch.Tensor:
         """(B, p, l_h, m) -> (B, l_h, d): run once per sample-primitive refresh."""

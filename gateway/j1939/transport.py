@@ -230,13 +230,12 @@ class TransportReceiver:
 
     def _abort(self, s: _Session, reason: AbortReason) -> None:
         if s.own:
-            pgn = s.pgn
-            self._send(
-                s.sa,
-                bytes(
-                    (CM_ABORT, reason, 0xFF, 0xFF, 0xFF, pgn & 0xFF, (pgn >> 8) & 0xFF, pgn >> 16)
-                ),
-            )
+            self._send_abort(s.sa, reason, s.pgn)
+
+    def _send_abort(self, dest: int, reason: AbortReason, pgn: int) -> None:
+        """TP.Conn_Abort for ``pgn`` to ``dest`` (only when we are the destination)."""
+        self._send(dest, bytes((CM_ABORT, reason, 0xFF, 0xFF, 0xFF,
+                                pgn & 0xFF, (pgn >> 8) & 0xFF, pgn >> 16)))
 
     def _remove(self, key: int) -> _Session:
         s = self._sessions.pop(key)
@@ -306,21 +305,7 @@ class TransportReceiver:
         if size > self.max_size:
             self._reject("too_large")
             if own:
-                self._send(
-                    sa,
-                    bytes(
-                        (
-                            CM_ABORT,
-                            AbortReason.TOO_LARGE,
-                            0xFF,
-                            0xFF,
-                            0xFF,
-                            data[5],
-                            data[6],
-                            data[7],
-                        )
-                    ),
-                )
+                self._send_abort(sa, AbortReason.TOO_LARGE, pgn)
             return
         if packets != (size + BYTES_PER_PACKET - 1) // BYTES_PER_PACKET:
             self._reject("bad_packet_count")
@@ -337,42 +322,14 @@ class TransportReceiver:
             if len(self._sessions) >= self.max_sessions:
                 self._reject("session_limit")
                 if own:
-                    self._send(
-                        sa,
-                        bytes(
-                            (
-                                CM_ABORT,
-                                AbortReason.RESOURCES,
-                                0xFF,
-                                0xFF,
-                                0xFF,
-                                data[5],
-                                data[6],
-                                data[7],
-                            )
-                        ),
-                    )
+                    self._send_abort(sa, AbortReason.RESOURCES, pgn)
                 return
         if self._per_source.get(sa, 0) >= self.max_per_source:
             self.expire(t)
             if self._per_source.get(sa, 0) >= self.max_per_source:
                 self._reject("source_session_limit")
                 if own:
-                    self._send(
-                        sa,
-                        bytes(
-                            (
-                                CM_ABORT,
-                                AbortReason.BUSY,
-                                0xFF,
-                                0xFF,
-                                0xFF,
-                                data[5],
-                                data[6],
-                                data[7],
-                            )
-                        ),
-                    )
+                    self._send_abort(sa, AbortReason.BUSY, pgn)
                 return
         s = _Session(
             bam=bam,
