@@ -457,7 +457,11 @@ class GatewayCore:
                 self._tx.extend(polled)
         if self.passive or not self.started:
             return None
-        cmd = self.controller.step(t, self.state, self.plan_current, s=self.accumulator.s)
+        # while the supervisor does not pass our requests the controller holds its
+        # integrator (no wind-up) and tracks the engine's torque (bumpless engage)
+        engaged = self.supervisor.state is SupState.ENGAGED
+        cmd = self.controller.step(t, self.state, self.plan_current, s=self.accumulator.s,
+                                   engaged=engaged)
         self.last_command = cmd
         if not self.bus_ok:
             out = self.supervisor.force_disengage(t, Reason.COMMAND_INVALID,
