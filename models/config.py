@@ -18,16 +18,18 @@ ModelKind = Literal["nvformer", "lstm", "transformer"]
 MODEL_KINDS: tuple[str, ...] = ("nvformer", "lstm", "transformer")
 
 # One embedding size for all three models (the paper compares them at equal width).
-# 32 is the width chosen from the step-graph latency sweep (see docs/MODEL.md): 400
-# candidates take ~21 ms single-thread CPU (~14 ms on 2 threads), leaving room in the
-# 25 ms planning step for the samplers and the optimizer; 48/64 take ~35 ms CPU.
+# 32 is the width chosen from the step-graph latency sweep (see docs/MODEL.md): with
+# the recurrent head, 400 candidates take ~18.5 ms on 2 threads, leaving room in the
+# 25 ms planning step for the samplers and the optimizer; 48/64 cost 1.6-1.7x.
 D_MODEL = 32
 # Points per token (every sequence: sample primitives, latest, future). Per-candidate
 # decoder cost is linear in its query count and attention's elementwise work dominates
 # at these widths, so tokens of PATCH consecutive 50 m points are what makes 400
 # candidates fit the 25 ms budget (and CPU training fit its 2 h); 1 reproduces the
-# paper's one token per point. Must divide l_h and l_f.
-PATCH = 5
+# paper's one token per point. Must divide l_h and l_f. 10 (not 5) pays for the
+# per-point recurrence in the head, which carries the 50 m detail (val 25.1 at 10 vs
+# 26.1 at 5, docs/MODEL.md).
+PATCH = 10
 
 
 @dataclass
@@ -35,12 +37,32 @@ class NVFormerConfig:
     d_model: int = D_MODEL  # embedding width shared by every input, layer and model
     n_heads: int = 4  # paper: 8; 4 costs 0.6x the step time of 8 at d=32 (docs/MODEL.md)
     n_sample_layers: int = 2  # n_s: Sample Former encoder layers (paper: 2)
+    share_encoder: bool = False  # Sample Former reuses the Inference Former's embedding
+    # and encoder (then n_s = n_i): past windows encoded like the latest one
+    ctx_reduce: bool = False  # paper: an FC over the primitive axis -> l_h/patch tokens,
+    # which mixes unrelated positions of the p primitives; False keeps all p l_h/patch
+    # encoded past tokens as cross-attention keys, so a future segment reads the past
+    # segments like it (val 12.2 vs 12.9 x1e-4, and better on the held-out truck)
+    ctx_noise: float = 0.0  # training only: Gaussian noise (std) on the context tokens
+    # (1.0 did not stop the overfitting: val 20-28 x1e-4 vs train 14)
+    ctx_dropout: float = 0.5  # training only: share of sample sets whose context is zeroed;
+    # without it the context names one of the 13 training trips and NVFormer overfits
+    # (full fleet: val 17.6 vs train 9.7 x1e-4; with 0.5 val tracks train, docs/MODEL.md)
     n_inference_layers: int = 2  # n_i: Inference Former encoder layers (paper: 2)
     n_decoder_layers: int = 2  # decoder layers (paper: 2)
     ff_mult: int = 4  # feed-forward width = ff_mult * d_model (vanilla Transformer ratio)
     patch: int = PATCH  # points per token in every sequence (1 = one token per point)
     point_gate: bool = False  # per-point head with a multiplicative (GLU-style) term
-    dropout: float = 0.1  # regularises a small data set; off in eval/export
+    point_rnn: bool = True  # per-point GRU in the head, started from the latest encoding:
+    # gear and shift state point by point inside 500 m tokens (val loss 26 vs 37 x1e-4 on
+    # an 8,000-window subset at 40 epochs, docs/MODEL.md)
+    rnn_width: int = 0  # the GRU's state width (0 = d_model); 16 saved ~4 ms of the ~8 ms
+    # its 60 sequential steps cost at n = 400, but lost the gain (val 35 vs 26 x1e-4)
+    rnn_stride: int = 1  # points per GRU step: 2 or 5 cut its cost, but val 31/30 vs 25
+    rnn_cell: str = "lstm"  # "gru" or "lstm": same accuracy (val 25.1 vs 26.1 x1e-4), but
+    # onnxruntime's LSTM kernel is faster (8 vs 14 ms single-thread at n = 400)
+    dropout: float = 0.0  # none: no overfitting at 20k windows (val <= train loss), and
+    # 0.1 slowed every model's convergence in a CPU budget (docs/MODEL.md)
     p: int = P  # number of sample primitives per window (paper: 10)
     l_h: int = L_H  # history length in points (2 km at 50 m)
     l_f: int = L_F  # future length in points (3 km at 50 m)
@@ -59,7 +81,11 @@ class TransformerConfig:
     ff_mult: int = 4  # feed-forward width = ff_mult * d_model
     patch: int = PATCH  # same tokenisation as NVFormer
     point_gate: bool = False  # same per-point head as NVFormer
-    dropout: float = 0.1  # as NVFormer
+    point_rnn: bool = True  # same per-point head as NVFormer
+    rnn_width: int = 0  # same as NVFormer
+    rnn_stride: int = 1  # same as NVFormer
+    rnn_cell: str = "lstm"  # same as NVFormer
+    dropout: float = 0.0  # as NVFormer
     l_h: int = L_H  # sees only the inference primitive: latest l_h points ...
     l_f: int = L_F  # ... and the known part of the next l_f points
     m: int = M  # features of a latest point
@@ -73,7 +99,7 @@ class LSTMConfig:
     d_model: int = D_MODEL  # embedding and hidden width, same as the other models
     n_encoder_layers: int = 2  # paper: 2 encoder layers
     n_decoder_layers: int = 2  # paper: 2 decoder layers (state handed over layer-wise)
-    dropout: float = 0.1  # between stacked LSTM layers
+    dropout: float = 0.0  # between stacked LSTM layers; 0.1 was worse (29.9 vs 34.1 x1e-4)
     l_h: int = L_H  # latest points
     l_f: int = L_F  # future points
     m: int = M
@@ -87,17 +113,19 @@ ModelConfig = NVFormerConfig | TransformerConfig | LSTMConfig
 
 @dataclass
 class TrainConfig:
-    epochs: int = 60  # upper bound; early stopping usually ends sooner
+    epochs: int = 100  # upper bound (cosine schedule length); at 60 the best epochs were 56-60
     batch_size: int = 256  # paper: 256 (per process under DDP: global = 256 x world size)
     lr: float | None = None  # peak Adam lr; None = the model kind's default below
     lr_by_kind: dict[str, float] = field(
-        default_factory=lambda: {"nvformer": 1e-3, "transformer": 1e-3, "lstm": 2e-3}
+        default_factory=lambda: {"nvformer": 2e-3, "transformer": 2e-3, "lstm": 2e-3}
     )  # paper used 1e-5 / 1e-4 over hundreds of GPU epochs; tens of CPU epochs need more
+    # (2e-3 beat 1e-3 for NVFormer: val 26 vs 37 x1e-4, same subset and epochs)
     warmup_epochs: int = 10  # paper: linear warm-up over 10 epochs (all models here)
     min_lr_frac: float = 0.05  # cosine decay after warm-up ends at this fraction of lr
     weight_decay: float = 0.0  # plain Adam as in the paper
     grad_clip: float = 1.0  # keeps early high-lr steps of the attention models finite
-    patience: int = 10  # early stopping: epochs without a better validation loss
+    patience: int = 25  # early stopping: epochs without a better validation loss (10 cut
+    # NVFormer off at epoch 50 of 60, before the cosine decay's best last epochs)
     min_delta: float = 1e-6  # what counts as "better" for early stopping
     seed: int = 0  # seeds torch, numpy and the window shuffle (per rank: seed + rank)
     threads: int = 0  # torch intra-op threads per process; 0 = cores / world size
@@ -125,14 +153,32 @@ def config_for(kind: str, **overrides: Any) -> ModelConfig:
     if unknown:
         raise ConfigError(f"{kind} config has no field(s) {sorted(unknown)}")
     cfg = cls(**overrides)
+    if getattr(cfg, "rnn_cell", "gru") not in ("gru", "lstm"):
+        raise ConfigError(f"rnn_cell must be 'gru' or 'lstm', got {cfg.rnn_cell!r}")
     if hasattr(cfg, "n_heads") and cfg.d_model % cfg.n_heads:
         raise ConfigError(f"d_model {cfg.d_model} must be divisible by n_heads {cfg.n_heads}")
     return cfg
 
 
+# Fields added after models were shipped, with the value older files were trained with.
+LEGACY_DEFAULTS: dict[str, Any] = {"point_rnn": False, "rnn_width": 0, "rnn_stride": 1,
+                                   "rnn_cell": "gru",
+                                   "share_encoder": False, "ctx_noise": 0.0,
+                                   "ctx_dropout": 0.0, "ctx_reduce": True}
+
+
+def kind_has(kind: object, name: str) -> bool:
+    cls = {"nvformer": NVFormerConfig, "transformer": TransformerConfig,
+           "lstm": LSTMConfig}.get(str(kind))
+    return cls is not None and name in {f.name for f in fields(cls)}
+
+
 def config_from_dict(data: dict[str, Any]) -> ModelConfig:
     """Rebuild a model config from ``asdict`` output (checkpoint or ONNX metadata)."""
     data = dict(data)
+    for key, value in LEGACY_DEFAULTS.items():  # files written before the field existed
+        if key not in data and kind_has(data.get("kind"), key):
+            data[key] = value
     kind = data.pop("kind", None)
     if kind is None:
         from gateway.errors import ModelError

@@ -66,7 +66,7 @@ def metadata(ckpt: Checkpoint, graph: str) -> dict[str, str]:
         "l_f": cfg.l_f,
         "p": getattr(cfg, "p", 10),
         "d_model": cfg.d_model,
-        "ctx_tokens": cfg.l_h // cfg.patch if cfg.kind == "nvformer" else 0,
+        "ctx_tokens": ckpt.build().sample_former.tokens if cfg.kind == "nvformer" else 0,
         "config": asdict(cfg),
         "data_summary": ckpt.data_summary,
         "train_summary": ckpt.train_summary,

@@ -20,6 +20,7 @@ import json
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -30,6 +31,7 @@ from models.baselines import build_model
 from models.checkpoint import Checkpoint
 from models.config import config_for
 from models.export import export_checkpoint
+from models.train import parse_overrides
 
 
 def _pct(x: list[float]) -> tuple[float, float, float]:
@@ -39,7 +41,7 @@ def _pct(x: list[float]) -> tuple[float, float, float]:
 
 def measure(
     d_models: list[int], candidates: list[int], repeats: int, threads: int, heads: int,
-    patch: int,
+    patch: int, overrides: dict[str, Any] | None = None,
 ) -> list[dict[str, float]]:
     rng = np.random.default_rng(0)
     samples = rng.random((P, L_H, M), dtype=np.float32)
@@ -49,7 +51,8 @@ def measure(
     with tempfile.TemporaryDirectory() as tmp:
         for d in d_models:
             torch.manual_seed(0)
-            cfg = config_for("nvformer", d_model=d, n_heads=min(heads, d), patch=patch)
+            cfg = config_for("nvformer", d_model=d, n_heads=min(heads, d), patch=patch,
+                             **(overrides or {}))
             unit = Normalization(np.zeros(M), np.ones(M))
             ckpt = Checkpoint(cfg, build_model(cfg).state_dict(), unit)
             out = Path(tmp) / f"d{d}"
@@ -97,10 +100,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2, help="1 = measure thread CPU time")
     ap.add_argument("--heads", type=int, default=8)
     ap.add_argument("--patch", type=int, default=1, help="points per token")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="NVFormer config override, e.g. --set point_rnn=1 (repeatable)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     rows = measure(args.d_model, args.candidates, args.repeats, args.threads, args.heads,
-                   args.patch)
+                   args.patch, parse_overrides(args.set, "nvformer"))
     print(json.dumps(rows))
     return 0
 

@@ -185,25 +185,56 @@ class PointHead(nn.Module):
     Each token's output is shared by its ``patch`` points, plus a linear embedding of
     the point's own (v, a, theta) and its position inside the token, then GELU and a
     linear layer: point-level detail (engine speed follows v within a gear) without
-    per-point attention.
+    per-point attention. Options: ``gate`` adds a multiplicative (GLU-style) term;
+    ``rnn`` runs a one-layer GRU over the l_f points (``rnn_stride`` points per step,
+    causal across steps, per candidate), started from the latest token's encoding, and
+    adds its output to the point features: gear state and shift hysteresis are tracked
+    along the horizon inside coarse tokens (what the LSTM baseline gets from reading
+    every point). The full GRU matters: a minGRU (gates from the input only) and a
+    causal convolution were both clearly worse (docs/MODEL.md).
     """
 
-    def __init__(self, d_model: int, m_f: int, m_r: int, patch: int, gate: bool = False
-                 ) -> None:
+    def __init__(self, d_model: int, m_f: int, m_r: int, patch: int, gate: bool = False,
+                 rnn: bool = False, rnn_width: int = 0, rnn_stride: int = 1,
+                 rnn_cell: str = "gru") -> None:
         super().__init__()
-        self.patch, self.d, self.gate = patch, d_model, gate
+        self.patch, self.d, self.gate, self.rnn = patch, d_model, gate, rnn
         self.point = nn.Linear(m_f, d_model)
         self.offset = nn.Parameter(torch.zeros(patch, d_model))  # position inside a token
         if gate:  # GLU-style product of token and point terms (e.g. rpm = v x gear ratio)
             self.tok_gate = nn.Linear(d_model, d_model)
             self.point_gate = nn.Linear(m_f, d_model)
+        if rnn:
+            w = rnn_width or d_model  # the recurrence's state width (its cost is per step)
+            self.stride, self.lstm = rnn_stride, rnn_cell == "lstm"  # points per step
+            d_in = rnn_stride * d_model
+            cell = {"gru": nn.GRU, "lstm": nn.LSTM}[rnn_cell]
+            self.gru = cell(d_in, w, 1, batch_first=True)
+            self.init = nn.Linear(d_model, w)  # latest encoding -> initial state
+            self.mix = nn.Linear(w, d_in)
         self.out = nn.Linear(d_model, m_r)
 
-    def forward(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, y: torch.Tensor, x: torch.Tensor, state: torch.Tensor | None = None
+                ) -> torch.Tensor:
+        """``state`` (1 or n, d): the encoding of the latest token, starts the GRU."""
         k = y.shape[1]
         tok = y[:, :, None, :] + self.offset  # (n, k, patch, d)
         tok = tok.reshape(-1, k * self.patch, self.d)  # (n, l_f, d)
         h = nn.functional.gelu(tok + self.point(x))  # (n, l_f, d)
         if self.gate:
             h = h * (self.tok_gate(tok) + self.point_gate(x))
+        if self.rnn:
+            h0 = None
+            if state is not None:  # (1 or n, d) -> (n, w)
+                h0 = torch.tanh(self.init(state)).expand(h.shape[0], -1)
+            length = h.shape[1]
+            hs = h.reshape(-1, length // self.stride, self.stride * self.d)  # (n, L/s, s d)
+            if h0 is None:
+                r, _ = self.gru(hs)  # (n, L/s, w)
+            elif self.lstm:  # hidden state from the latest encoding, cell state zero
+                h0 = h0[None].contiguous()
+                r, _ = self.gru(hs, (h0, torch.zeros_like(h0)))
+            else:
+                r, _ = self.gru(hs, h0[None].contiguous())
+            h = h + nn.functional.gelu(self.mix(r)).reshape(-1, length, self.d)  # (n, l_f, d)
         return self.out(h)  # (n, l_f, m_r)

@@ -42,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stride", type=int, default=10, help="points between windows (500 m)")
     ap.add_argument("--models", nargs="+", default=list(SHARE), choices=list(SHARE))
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--skip-train", action="store_true",
+                    help="export and evaluate the checkpoints already in WORK/<kind>/model.pt")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     t0 = time.monotonic()
@@ -50,14 +52,18 @@ def main(argv: list[str] | None = None) -> int:
     total_share = sum(SHARE[k] for k in args.models)
     for kind in args.models:
         limit = args.budget * SHARE[kind] / total_share
-        tcfg = TrainConfig(epochs=args.epochs, time_limit_s=limit)
-        train(kind, ws, args.work / kind, tcfg, config_for(kind), progress=not args.no_progress)
+        if not args.skip_train:
+            tcfg = TrainConfig(epochs=args.epochs, time_limit_s=limit)
+            train(kind, ws, args.work / kind, tcfg, config_for(kind),
+                  progress=not args.no_progress)
         export_path(args.work / kind / "model.pt", args.out / kind)
     results = evaluate(args.out, args.data)
     (args.out / "table1.json").write_text(json.dumps(results, indent=2) + "\n")
+    how = (f"exported from the checkpoints in {args.work} (`--skip-train`)" if args.skip_train
+           else f"in {time.monotonic() - t0:.0f} s")
     lines = ["# Shipped models: training summary", "",
              f"Built by `python -m models.ship --data {args.data} --out {args.out} --budget "
-             f"{args.budget:.0f} --stride {args.stride}` in {time.monotonic() - t0:.0f} s.", "",
+             f"{args.budget:.0f} --stride {args.stride}` {how}.", "",
              "```", format_table(results), "```", ""]
     for kind in args.models:
         s = json.loads((args.out / kind / "summary.json").read_text())

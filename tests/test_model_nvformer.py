@@ -49,12 +49,14 @@ def test_same_embedding_size_across_models() -> None:
     assert len(widths) == 1
 
 
-def test_context_and_step_shapes() -> None:
-    cfg = tiny_config("nvformer")
+@pytest.mark.parametrize("reduce", [False, True])
+def test_context_and_step_shapes(reduce: bool) -> None:
+    cfg = tiny_config("nvformer", ctx_reduce=reduce)
     model = NVFormer(cfg).eval()
     samples, latest, futures = _inputs(7)
     ctx = model.context(samples[:1])
-    assert ctx.shape == (1, cfg.l_h // cfg.patch, cfg.d_model)
+    tokens = cfg.l_h // cfg.patch * (1 if reduce else cfg.p)
+    assert ctx.shape == (1, tokens, cfg.d_model) and model.sample_former.tokens == tokens
     out = model.step(ctx, latest[:1], futures)  # memory batch 1 shared by 7 candidates
     assert out.shape == (7, L_F, 3)
 
@@ -141,6 +143,12 @@ def test_config_roundtrip_and_errors() -> None:
         config_for("nvformer", d_model=30, n_heads=4)
     with pytest.raises(ModelError):
         config_from_dict({"d_model": 16})
+    with pytest.raises(ConfigError):
+        config_for("nvformer", rnn_cell="tcn")
+    old = to_dict(config_for("nvformer"))  # a file written before the recurrent head
+    for key in ("point_rnn", "rnn_width", "rnn_stride", "rnn_cell"):
+        del old[key]
+    assert config_from_dict(old).point_rnn is False
 
 
 def test_patch_must_divide_lengths() -> None:
@@ -160,3 +168,40 @@ def test_gated_point_head_is_causal_and_used() -> None:
     assert a.shape == (2, L_F, 3)
     torch.testing.assert_close(a[:, :cut], b[:, :cut], rtol=0, atol=1e-6)
     assert hasattr(model.inference.head, "tok_gate")
+
+
+@pytest.mark.parametrize("cell", ["gru", "lstm"])
+def test_recurrent_point_head_starts_from_the_latest_state(cell: str) -> None:
+    """The per-point recurrence's initial state comes from the latest encoding."""
+    cfg = tiny_config("nvformer", point_rnn=True, rnn_cell=cell)
+    model = NVFormer(cfg).eval()
+    head = model.inference.head
+    assert hasattr(head, "gru") and hasattr(head, "init")
+    samples, latest, futures = _inputs(3)
+    changed = latest.clone()
+    changed[:, -1] += 0.5  # only the most recent point differs
+    with torch.no_grad():
+        a, b = model(samples, latest, futures), model(samples, changed, futures)
+        y = torch.randn(3, L_F // cfg.patch, cfg.d_model)
+        state = torch.randn(1, cfg.d_model)
+        with_state = head(y, futures, state)
+        without = head(y, futures)
+        tiled = head(y, futures, state.expand(3, -1))
+    assert not torch.allclose(a[:, 0], b[:, 0])
+    assert not torch.allclose(with_state, without)
+    torch.testing.assert_close(with_state, tiled, rtol=0, atol=1e-6)
+
+
+def test_context_regularisation_only_in_training() -> None:
+    cfg = tiny_config("nvformer", ctx_dropout=1.0, ctx_noise=0.5)
+    model = NVFormer(cfg)
+    samples, latest, futures = _inputs(2)
+    other = torch.rand_like(samples)
+    model.eval()
+    with torch.no_grad():
+        a, b = model(samples, latest, futures), model(other, latest, futures)
+    assert not torch.allclose(a, b)  # eval: the context is used as it is
+    model.train()
+    with torch.no_grad():  # training with ctx_dropout = 1: every context is zeroed
+        c, d = model(samples, latest, futures), model(other, latest, futures)
+    torch.testing.assert_close(c, d)
