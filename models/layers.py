@@ -209,7 +209,7 @@ class PointHead(nn.Module):
             self.stride, self.lstm = rnn_stride, rnn_cell == "lstm"  # points per step
             d_in = rnn_stride * d_model
             cell = {"gru": nn.GRU, "lstm": nn.LSTM}[rnn_cell]
-            self.gru = cell(d_in, w, 1, batch_first=True)
+            self.gru = cell(d_in, w, 1, batch_first=True)  # GRU or LSTM (name kept: checkpoints)
             self.init = nn.Linear(d_model, w)  # latest encoding -> initial state
             self.mix = nn.Linear(w, d_in)
         self.out = nn.Linear(d_model, m_r)
