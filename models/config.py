@@ -136,6 +136,12 @@ class TrainConfig:
     # per distinct set in a batch (<= 32 sets x 8 windows at batch 256): cheaper steps
 
 
+def context_tokens(cfg: NVFormerConfig) -> int:
+    """Sample Former output length: l_h / patch (reduced over primitives) or p l_h / patch."""
+    k = cfg.l_h // cfg.patch
+    return k if cfg.ctx_reduce else cfg.p * k
+
+
 def config_for(kind: str, **overrides: Any) -> ModelConfig:
     """The default config of a model kind, with field overrides (unknown keys rejected)."""
     from gateway.errors import ConfigError

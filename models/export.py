@@ -26,6 +26,7 @@ from gateway.errors import ModelError
 from gateway.features import DS, FEATURES
 from gateway.predict import FORMAT, GRAPH_FILES
 from models.checkpoint import Checkpoint, load_checkpoint
+from models.config import context_tokens
 
 log = logging.getLogger(__name__)
 OPSET = 17
@@ -66,7 +67,7 @@ def metadata(ckpt: Checkpoint, graph: str) -> dict[str, str]:
         "l_f": cfg.l_f,
         "p": getattr(cfg, "p", 10),
         "d_model": cfg.d_model,
-        "ctx_tokens": ckpt.build().sample_former.tokens if cfg.kind == "nvformer" else 0,
+        "ctx_tokens": context_tokens(cfg) if cfg.kind == "nvformer" else 0,
         "config": asdict(cfg),
         "data_summary": ckpt.data_summary,
         "train_summary": ckpt.train_summary,

@@ -26,7 +26,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from models.config import NVFormerConfig, TransformerConfig
+from models.config import NVFormerConfig, TransformerConfig, context_tokens
 from models.layers import Decoder, Embedding, Encoder, PointHead
 
 
@@ -55,8 +55,7 @@ class SampleFormer(nn.Module):
     @property
     def tokens(self) -> int:
         """Context tokens: l_h / patch (reduced over the primitives) or p l_h / patch."""
-        k = self.cfg.l_h // self.cfg.patch
-        return k if self.cfg.ctx_reduce else self.cfg.p * k
+        return context_tokens(self.cfg)
 
     def forward(self, samples: torch.Tensor) -> torch.Tensor:
         p, d = self.cfg.p, self.cfg.d_model

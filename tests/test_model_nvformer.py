@@ -205,3 +205,19 @@ def test_context_regularisation_only_in_training() -> None:
     with torch.no_grad():  # training with ctx_dropout = 1: every context is zeroed
         c, d = model(samples, latest, futures), model(other, latest, futures)
     torch.testing.assert_close(c, d)
+
+
+def test_shared_encoder_option_reuses_the_inference_encoder() -> None:
+    model = NVFormer(tiny_config("nvformer", share_encoder=True, ctx_reduce=True)).eval()
+    assert model.sample_former.encoder is model.inference.encoder
+    assert model.sample_former.embed is model.inference.embed_latest
+    samples, latest, futures = _inputs(2)
+    with torch.no_grad():
+        # the reduce layer starts as the mean over the primitives: equal primitives give
+        # the encoding of one primitive (before the final LayerNorm)
+        same = samples[:, :1].expand(-1, P, -1, -1)
+        ctx = model.context(same)
+        one = model.sample_former.norm(model.inference.encoder(
+            model.inference.embed_latest(samples[:, 0])))
+    torch.testing.assert_close(ctx, one, rtol=1e-4, atol=1e-5)
+    assert model(samples, latest, futures).shape == (2, L_F, 3)
