@@ -109,6 +109,9 @@ class LSTMConfig:
 
 
 ModelConfig = NVFormerConfig | TransformerConfig | LSTMConfig
+CONFIG_CLASSES: dict[str, type] = {
+    "nvformer": NVFormerConfig, "transformer": TransformerConfig, "lstm": LSTMConfig,
+}
 
 
 @dataclass
@@ -146,14 +149,9 @@ def config_for(kind: str, **overrides: Any) -> ModelConfig:
     """The default config of a model kind, with field overrides (unknown keys rejected)."""
     from gateway.errors import ConfigError
 
-    classes: dict[str, type] = {
-        "nvformer": NVFormerConfig,
-        "transformer": TransformerConfig,
-        "lstm": LSTMConfig,
-    }
-    if kind not in classes:
+    if kind not in CONFIG_CLASSES:
         raise ConfigError(f"model kind must be one of {MODEL_KINDS}, got {kind!r}")
-    cls = classes[kind]
+    cls = CONFIG_CLASSES[kind]
     names = {f.name for f in fields(cls)}
     unknown = set(overrides) - names
     if unknown:
@@ -161,6 +159,9 @@ def config_for(kind: str, **overrides: Any) -> ModelConfig:
     cfg = cls(**overrides)
     if getattr(cfg, "rnn_cell", "gru") not in ("gru", "lstm"):
         raise ConfigError(f"rnn_cell must be 'gru' or 'lstm', got {cfg.rnn_cell!r}")
+    stride = getattr(cfg, "rnn_stride", 1)
+    if stride < 1 or cfg.l_f % stride:
+        raise ConfigError(f"rnn_stride {stride} must be >= 1 and divide l_f {cfg.l_f}")
     if hasattr(cfg, "n_heads") and cfg.d_model % cfg.n_heads:
         raise ConfigError(f"d_model {cfg.d_model} must be divisible by n_heads {cfg.n_heads}")
     return cfg
@@ -174,8 +175,7 @@ LEGACY_DEFAULTS: dict[str, Any] = {"point_rnn": False, "rnn_width": 0, "rnn_stri
 
 
 def kind_has(kind: object, name: str) -> bool:
-    cls = {"nvformer": NVFormerConfig, "transformer": TransformerConfig,
-           "lstm": LSTMConfig}.get(str(kind))
+    cls = CONFIG_CLASSES.get(str(kind))
     return cls is not None and name in {f.name for f in fields(cls)}
 
 

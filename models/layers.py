@@ -186,7 +186,8 @@ class PointHead(nn.Module):
     the point's own (v, a, theta) and its position inside the token, then GELU and a
     linear layer: point-level detail (engine speed follows v within a gear) without
     per-point attention. Options: ``gate`` adds a multiplicative (GLU-style) term;
-    ``rnn`` runs a one-layer GRU over the l_f points (``rnn_stride`` points per step,
+    ``rnn`` runs a one-layer GRU or LSTM (``rnn_cell``) over the l_f points
+    (``rnn_stride`` points per step,
     causal across steps, per candidate), started from the latest token's encoding, and
     adds its output to the point features: gear state and shift hysteresis are tracked
     along the horizon inside coarse tokens (what the LSTM baseline gets from reading
@@ -216,7 +217,7 @@ class PointHead(nn.Module):
 
     def forward(self, y: torch.Tensor, x: torch.Tensor, state: torch.Tensor | None = None
                 ) -> torch.Tensor:
-        """``state`` (1 or n, d): the encoding of the latest token, starts the GRU."""
+        """``state`` (1 or n, d): the encoding of the latest token, starts the recurrence."""
         k = y.shape[1]
         tok = y[:, :, None, :] + self.offset  # (n, k, patch, d)
         tok = tok.reshape(-1, k * self.patch, self.d)  # (n, l_f, d)

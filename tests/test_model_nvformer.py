@@ -145,6 +145,8 @@ def test_config_roundtrip_and_errors() -> None:
         config_from_dict({"d_model": 16})
     with pytest.raises(ConfigError):
         config_for("nvformer", rnn_cell="tcn")
+    with pytest.raises(ConfigError):
+        config_for("transformer", rnn_stride=7)  # 60 future points are not 7-divisible
     old = to_dict(config_for("nvformer"))  # a file written before the recurrent head
     for key in ("point_rnn", "rnn_width", "rnn_stride", "rnn_cell"):
         del old[key]
@@ -170,10 +172,10 @@ def test_gated_point_head_is_causal_and_used() -> None:
     assert hasattr(model.inference.head, "tok_gate")
 
 
-@pytest.mark.parametrize("cell", ["gru", "lstm"])
-def test_recurrent_point_head_starts_from_the_latest_state(cell: str) -> None:
+@pytest.mark.parametrize("cell,stride", [("gru", 1), ("lstm", 1), ("lstm", 2)])
+def test_recurrent_point_head_starts_from_the_latest_state(cell: str, stride: int) -> None:
     """The per-point recurrence's initial state comes from the latest encoding."""
-    cfg = tiny_config("nvformer", point_rnn=True, rnn_cell=cell)
+    cfg = tiny_config("nvformer", point_rnn=True, rnn_cell=cell, rnn_stride=stride)
     model = NVFormer(cfg).eval()
     head = model.inference.head
     assert hasattr(head, "gru") and hasattr(head, "init")
