@@ -54,8 +54,16 @@ class PlannerConfig:
     target_speed_mps: float = 22.0  # user target speed [m/s]
     w_fuel: float = 1.0  # cost weight of fuel (w1)
     w_speed: float = 0.1  # cost weight of |mean(v) - v_target| (w2)
+    # candidates within this share of the best cost count as equally good; of those the
+    # one nearest the target speed point by point is driven (0 = the plain arg-min)
+    indifference: float = 0.02
     x: int = 20  # candidates per anchor bound: x^2 candidate futures
     v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
+    # plan from where the last plan said the truck should be (its speed at the present
+    # distance) while the measured speed is within this of it, so a lag becomes a tracking
+    # error the controller closes instead of the start of a new, lower plan; 0 = always
+    # from the measured speed
+    continuity_band_mps: float = 1.0
     plan_timeout_s: float = 1.5  # a planning step taking longer than this is a failure
     max_plan_age_s: float = 5.0  # a plan older than this disengages (~2 steps at 22 m/s)
     # "onnx" (the model in model_dir) or "test-double" (gateway.testing physics stand-in,
@@ -117,6 +125,10 @@ class GatewayConfig:
         _check(10_000 <= p.pcc_mass_kg <= 60_000, "planner.pcc_mass_kg", "10000..60000 kg",
                p.pcc_mass_kg)
         _check(0 < p.v_d <= 10, "planner.v_d", "0 < v_d <= 10 m/s", p.v_d)
+        _check(0 <= p.indifference < 0.2, "planner.indifference", "0 <= x < 0.2",
+               p.indifference)
+        _check(0 <= p.continuity_band_mps <= 5, "planner.continuity_band_mps", "0..5 m/s",
+               p.continuity_band_mps)
         _check(0 < p.plan_timeout_s <= 10, "planner.plan_timeout_s", "0 < t <= 10 s",
                p.plan_timeout_s)
         _check(p.plan_timeout_s < p.max_plan_age_s <= 60, "planner.max_plan_age_s",

@@ -58,8 +58,7 @@ class ControllerConfig:
 
 
 def _ref_speed(plan: Plan, s: float) -> float:
-    return float(np.interp(s, np.concatenate(([plan.s_start], plan.s)),
-                           np.concatenate(([plan.v_start], plan.v))))
+    return plan.speed_at(s)
 
 
 def _ff_torque(plan: Plan, s: float) -> float:

@@ -168,6 +168,7 @@ class CoreCounts:
     release_frames: int = 0
     encode_errors: int = 0
     claim_frames: int = 0
+    plan_restarts: int = 0  # plans started from the measured speed: it left the band
     history_restarts: int = 0  # plans made from the valid run since the newest gap
 
 
@@ -192,7 +193,8 @@ def planner_from_config(config: GatewayConfig, predictor: Predictor,
     futures = FutureConfig(x=p.x, v_d=p.v_d, v_min=lim.min_speed_mps, v_max=lim.max_speed_mps,
                            window_mps=lim.speed_window_mps)
     return Planner(predictor, tracker, config=PlanStepConfig(v_target=p.target_speed_mps),
-                   futures=futures, optimizer=OptimizerConfig(w1=p.w_fuel, w2=p.w_speed))
+                   futures=futures, optimizer=OptimizerConfig(w1=p.w_fuel, w2=p.w_speed,
+                                                            indifference=p.indifference))
 
 
 def supervisor_config(config: GatewayConfig) -> SupervisorConfig:
@@ -377,11 +379,30 @@ class GatewayCore:
             return None
         self._request_seq += 1
         la = self.tracker.lookahead(s_now) if self.tracker is not None else None
-        req = PlanRequest(self._plan_due, s_now, self.state.wheel_speed_mps.value,
+        req = PlanRequest(self._plan_due, s_now, self._planning_speed(s_now),
                           self.config.planner.target_speed_mps, self._planning_history(),
                           self._request_seq, la)
         self._plan_due = None
         return req
+
+    def _planning_speed(self, s_now: float) -> float | None:
+        """The speed the next plan starts from: the current plan's speed at ``s_now``
+        while engaged on it and the measured speed is within the continuity band
+        (receding-horizon plans started from a lagging measurement would each postpone
+        the catch-up: the lag must stay a tracking error the controller closes), else
+        the measured speed."""
+        v = self.state.wheel_speed_mps.value
+        band = self.config.planner.continuity_band_mps
+        plan = self.plan_current
+        if (v is None or not math.isfinite(v) or band <= 0.0 or plan is None
+                or self.supervisor.state is not SupState.ENGAGED
+                or not plan.s_start <= s_now <= plan.s_end):
+            return v
+        v_plan = plan.speed_at(s_now)
+        if abs(v_plan - v) > band:
+            self.counts.plan_restarts += 1
+            return v
+        return v_plan
 
     def _planning_history(self) -> History:
         """The store's history, restarted after the newest invalid point while the valid

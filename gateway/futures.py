@@ -13,13 +13,18 @@ Over the look-ahead (altitude ``z`` at ``0, ds, ..., l_f ds``):
    None: at 1/3 and 2/3 of the horizon. One at ``a``: the second midway between ``a``
    and the end if there is room, else midway between the vehicle and ``a``.
 3. Reference speed line: ``v_ref(s)^2 = v0^2 - 2 g k_ref (z(s) - z(0))`` -- the speed the
-   truck trades for height (``k_ref`` = share of the potential energy), clipped to the
-   speed window ``[max(v_min, v_t - window), min(v_max, v_t + window)]`` and the limit.
+   truck trades for height (``k_ref`` = share of the potential energy). With ``detrend``
+   the altitude is taken relative to the straight line from the vehicle to the horizon's
+   end first: a constant grade is no reason to trade speed for height (on a long gentle
+   descent the raw line would climb to the window's top and force every candidate to
+   power up to it), only the grade's changes are. Clipped to the speed window
+   ``[max(v_min, v_t - window), min(v_max, v_t + window)]`` and the limit.
 4. Anchors 1 and 2: bounds ``[v_ref - v_d, v_ref + v_d]`` clipped to the window and the
    road's speed limit there, each split evenly into ``x`` values (``np.linspace``,
    endpoints included) -> ``x^2`` key-speed pairs; candidate ``i * x + j`` takes value
    ``i`` at anchor 1 and ``j`` at anchor 2. Later anchors and the end: the target speed
-   (clipped the same way). The start: the current speed ``v0``.
+   (clipped the same way). The start: ``v0`` (the gateway passes the current plan's
+   speed at the vehicle while the truck follows it, else the measured speed).
 5. Linear interpolation between the key points at the ``l_f`` end points, then capped
    at the speed limit of every end point; ``a_u = (v_u^2 - v_{u-1}^2) / (2 ds)`` with
    ``v_0 = v0``; ``theta`` from the map. Output ``(x^2, l_f, 3)`` float32.
@@ -47,6 +52,7 @@ class FutureConfig:
     end_margin_m: float = 300.0
     min_anchor_gap_m: float = 300.0
     k_ref: float = 0.5  # share of potential energy traded for speed in the reference line
+    detrend: bool = True  # reference line from the altitude minus its start-to-end trend
     v_min: float = 15.0  # absolute speed window [m/s]
     v_max: float = 25.0
     window_mps: float = 3.0  # and +/- this around the target
@@ -160,7 +166,10 @@ class FutureSampler:
         lim0 = np.concatenate(([lim[0]], lim))  # limit at 0, ds, ..., l_f ds
         hi_s = np.minimum(w_hi, lim0)
         lo_s = np.minimum(w_lo, hi_s)
-        v_ref = np.sqrt(np.maximum(0.0, v0 * v0 - 2.0 * G * c.k_ref * (z - z[0])))
+        dz = z - z[0]
+        if c.detrend:
+            dz = dz - dz[-1] * np.linspace(0.0, 1.0, dz.shape[0])
+        v_ref = np.sqrt(np.maximum(0.0, v0 * v0 - 2.0 * G * c.k_ref * dz))
         v_ref = np.clip(v_ref, lo_s, hi_s)
 
         anchors = find_anchors(z, ds, c)

@@ -3,6 +3,14 @@
 Candidates whose future or prediction holds a NaN/inf anywhere are excluded; if none
 is left, ``PlanningError``. Ranking: cost ascending, ties broken by the smaller
 ``|mean(v) - v_target|``, then by the lower candidate index (deterministic).
+
+Indifference band: cost differences smaller than ``indifference`` x the best cost are
+below what the predictor resolves (on a flat road every candidate with the right mean
+speed costs the same to within a fraction of a percent, and which one "wins" is model
+noise). Among the candidates that close to the best, the one nearest the target speed
+point by point (smallest mean ``|v_u - v_target|``) is chosen and ranked first: the
+plan leaves the target only for a saving the model can tell apart. ``indifference = 0``
+is the plain arg-min.
 """
 
 from __future__ import annotations
@@ -19,11 +27,16 @@ from gateway.plan_types import Plan, PlanCost, PlanningError
 class OptimizerConfig:
     w1: float = 1.0  # weight of fuel [1/L]
     w2: float = 0.1  # weight of the mean-speed deviation [1/(m/s)]
+    # relative cost band within which the candidate nearest the target speed is preferred
+    indifference: float = 0.02
     ds: float = DS
 
     def __post_init__(self) -> None:
         if not (self.w1 >= 0 and self.w2 >= 0):
             raise ValueError(f"optimizer weights must be >= 0, got {self.w1}, {self.w2}")
+        if not 0.0 <= self.indifference < 1.0:
+            raise ValueError(f"optimizer indifference must be in [0, 1), got "
+                             f"{self.indifference}")
 
 
 class Optimizer:
@@ -59,8 +72,16 @@ class Optimizer:
             raise PlanningError(f"all {total.shape[0]} candidates are NaN/inf or none given")
         order = np.lexsort((ok, dev[ok], total[ok]))
         ranking = ok[order]
+        fut_all = np.asarray(futures, dtype=np.float64)
+        band = self.config.indifference * abs(float(total[ranking[0]]))
+        if band > 0.0:
+            near = ranking[total[ranking] <= total[ranking[0]] + band]
+            if near.size > 1:
+                track = np.abs(fut_all[near, :, 0] - v_target).mean(axis=1)
+                pick = int(near[int(np.argmin(track))])
+                ranking = np.concatenate(([pick], ranking[ranking != pick]))
         best = int(ranking[0])
-        fut = np.asarray(futures, dtype=np.float64)[best]
+        fut = fut_all[best]
         pred = np.asarray(predictions, dtype=np.float64)[best]
         l_f = fut.shape[0]
         ds = self.config.ds

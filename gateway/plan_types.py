@@ -49,6 +49,12 @@ class Plan:
     def s_end(self) -> float:
         return float(self.s[-1])
 
+    def speed_at(self, s: float) -> float:
+        """The planned speed at trip distance ``s`` (linear between the end points,
+        ``v_start`` at ``s_start``, held beyond both ends)."""
+        return float(np.interp(s, np.concatenate(([self.s_start], self.s)),
+                               np.concatenate(([self.v_start], self.v))))
+
     def is_finite(self) -> bool:
         return bool(np.all(np.isfinite(self.v)) and np.all(np.isfinite(self.T))
                     and np.isfinite(self.s_start) and np.all(np.isfinite(self.s)))

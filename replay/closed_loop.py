@@ -191,9 +191,15 @@ def run_closed_loop(
     sample_every: int = 10,
     frame_filter: Callable[[float, list[Frame]], list[Frame]] | None = None,
     observer: Callable[[float, tuple[int, bytes] | None], None] | None = None,
+    plan_from_m: float = 0.0,
 ) -> ClosedLoopResult:
     """Drive until ``distance_m`` (or ``max_time_s`` of simulated time); ``core`` None =
     the truck alone on its own cruise control (the comparison run).
+
+    ``plan_from_m``: an approach. Until the truck has driven this far the gateway only
+    listens (its planning requests are dropped, so it never engages and the truck runs
+    on its own cruise control) and builds its trip history; the result (fuel, time,
+    distance, engaged time, series) counts from there on.
 
     Fault injection for tests: ``frame_filter(t, frames)`` returns the frames that reach
     the bus this tick (drop some: an outage; add some: a brake switch, a foreign TSC1);
@@ -203,6 +209,9 @@ def run_closed_loop(
         max_time_s = distance_m / 3.0 + 600.0
     t0 = rig.t
     s0, fuel0 = rig.state.s, rig.state.fuel_l
+    # where the measured part starts (moved to the end of the approach when it is reached)
+    tm, sm, fm = t0, s0, fuel0
+    approach = plan_from_m > 0.0
     lk = _Link(link, channel)
     series = Series()
     res_frames = engaged_ticks = 0
@@ -249,7 +258,10 @@ def run_closed_loop(
                     if dm is not None and sink is not None and record_decoded:
                         sink.write_decoded(dm)
                     if core.plan_due:
-                        core.plan(ft)
+                        if approach:
+                            core.take_plan_request()  # listening only: dropped
+                        else:
+                            core.plan(ft)
                     for a2, d2 in core.drain_tx():
                         _gw_tx(lk, rig, sink, ft, a2, d2, bus_name)
                 frame = core.tick(t)
@@ -259,18 +271,21 @@ def run_closed_loop(
                     _gw_tx(lk, rig, sink, t, frame[0], frame[1], bus_name)
                 if observer is not None:
                     observer(t, frame)
-                if core.engaged:
+                if core.engaged and not approach:
                     engaged_ticks += 1
                 if sink is not None:
                     write_outputs(sink, core.drain_outputs())
             t_prev = t
-            if k % sample_every == 0:
+            if approach and rig.state.s - s0 >= plan_from_m:
+                approach = False
+                tm, sm, fm = t, rig.state.s, rig.state.fuel_l
+            if k % sample_every == 0 and not approach:
                 st = rig.state
-                series.t.append(t - t0)
-                series.s.append(st.s - s0)
+                series.t.append(t - tm)
+                series.s.append(st.s - sm)
                 series.v.append(st.v)
                 series.torque_pct.append(st.torque_pct)
-                series.fuel_l.append(st.fuel_l - fuel0)
+                series.fuel_l.append(st.fuel_l - fm)
                 series.altitude_m.append(st.altitude_m)
                 series.gear.append(st.gear)
                 series.engaged.append(core is not None and core.engaged)
@@ -293,7 +308,7 @@ def run_closed_loop(
         lk.close()
     wall = time.perf_counter() - wall0
     st = rig.state
-    out = ClosedLoopResult(t - t0, wall, st.s - s0, st.fuel_l - fuel0, reason, series,
+    out = ClosedLoopResult(t - tm, wall, st.s - sm, st.fuel_l - fm, reason, series,
                            frames_to_gateway=res_frames, engaged_s=engaged_ticks * tick_s)
     if core is not None:
         c = core.counts

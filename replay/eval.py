@@ -55,6 +55,12 @@ EVAL_MASSES_KG: tuple[float, ...] = (38_000.0, 17_000.0)
 TRUCK_SEED_BASE = 9_100  # fleet trucks use seeds 0..39 (paper_fleet): none of these
 MASS_EST_SEED_BASE = 9_300
 VECTO_WINDOW_M = 10_000.0
+# every drive starts with this approach (``replay.scenarios.approach_road``) on which the
+# truck runs on its own cruise control and the gateway only listens: a scenario is a
+# stretch of a trip, and NPC's sample primitives come from the trip's past (12 km give
+# the sampler 9 distinct windows, its full p = 10 from the scenario's first km on). Only
+# the scenario after it is measured.
+APPROACH_M = 12_000.0
 DEFAULT_VECTO_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "vecto"
 
 
@@ -75,6 +81,7 @@ class RunSpec:
     series_dir: str | None = None  # write the run's series CSV here
     model_dir: str | None = None  # NPC model directory (None: the shipped one)
     models_root: str | None = None  # a directory with nvformer/, lstm/, transformer/
+    approach_m: float = APPROACH_M  # 0: the scenario from a cold start
 
     @property
     def key(self) -> str:
@@ -187,10 +194,17 @@ def _run(spec: RunSpec) -> dict[str, Any]:
     from replay.rig import TruckRig
     from replay.truck.cruise import CruiseController
 
-    road = load_road(spec.road, spec.vecto_dir)
+    scenario = load_road(spec.road, spec.vecto_dir)
     params = eval_truck(spec.road_index, spec.masses_kg, spec.vary_pct)
     vt = float(spec.v_target)
-    distance = road.length if spec.distance_m is None else min(spec.distance_m, road.length)
+    distance = (scenario.length if spec.distance_m is None
+                else min(spec.distance_m, scenario.length))
+    approach = max(0.0, float(spec.approach_m))
+    road = scenario
+    if approach > 0.0:
+        from replay.scenarios import approach_road
+
+        road = approach_road().section(0.0, approach).then(scenario)
     rig = TruckRig(params, road, CruiseController(vt, mass_kg=params.gross_mass_kg), v0=vt)
     out: dict[str, Any] = {"mass_kg": params.gross_mass_kg, "truck": params.name}
     core = None
@@ -208,20 +222,21 @@ def _run(spec: RunSpec) -> dict[str, Any]:
         elif spec.method == "oracle":
             from replay.oracle import OraclePlanner, route_slopes, solve_oracle
 
-            theta = route_slopes(road.altitude_at, distance)
-            sol = solve_oracle(params, theta, vt, vt, cruise_set_mps=vt)
+            theta = route_slopes(scenario.altitude_at, distance)
+            sol = solve_oracle(params, theta, vt, vt)
             out["oracle_dp_l_per_100km"] = sol.fuel_l_per_100km
             out["oracle_dp_mean_speed_mps"] = sol.mean_speed_mps
             out["oracle_dp_forced_moves"] = int((~sol.trajectory.feasible).sum())
             core = GatewayCore(config, None, route,
-                               planner_factory=lambda c, tr: OraclePlanner(params, sol, tr))
+                               planner_factory=lambda c, tr: OraclePlanner(
+                                   params, sol, tr, s_offset_m=approach))
         else:
             core = GatewayCore(config, _predictor(spec.method, spec.model_dir, spec.models_root),
                                route)
             out["model"] = str(npc_model_dir(spec.method, spec.model_dir, spec.models_root))
         if core.passive:
             raise RuntimeError(f"gateway is passive: {core.passive_reason}")
-    res = run_closed_loop(rig, core, distance_m=distance)
+    res = run_closed_loop(rig, core, distance_m=approach + distance, plan_from_m=approach)
     summ = res.summary()
     out.update({
         "fuel_l": res.fuel_l, "distance_m": res.distance_m, "duration_s": res.sim_s,
@@ -567,6 +582,7 @@ class EvalConfig:
     masses_kg: tuple[float, ...] = EVAL_MASSES_KG
     mass_error_pct: float = 8.5
     distance_m: float | None = None
+    approach_m: float = APPROACH_M
     jobs: int = 2
     degree: int = 0  # 0 = auto (quadratic with >= 5 speeds, else linear)
     v_read: float = V_READ
@@ -595,7 +611,12 @@ class EvalResult:
 
 def specs_for(cfg: EvalConfig, roads: Sequence[str], methods: Sequence[str],
               series_dir: Path | None) -> list[RunSpec]:
-    return [RunSpec(m, road, float(v), i, cfg.masses_kg, cfg.mass_error_pct,
+    from replay.scenarios import scenario_names
+
+    names = scenario_names()
+    # a scenario keeps its truck (index in the full list) when a subset is run
+    return [RunSpec(m, road, float(v), names.index(road) if road in names else i,
+                    cfg.masses_kg, cfg.mass_error_pct, approach_m=cfg.approach_m,
                     distance_m=cfg.distance_m, vecto_dir=cfg.vecto_dir,
                     series_dir=None if series_dir is None else str(series_dir),
                     model_dir=cfg.model_dir, models_root=cfg.models_root)

@@ -44,6 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--models-dir", type=Path, default=None,
                    help="directory with nvformer/, lstm/, transformer/ model artifacts "
                         "(default: the shipped models/artifacts)")
+    p.add_argument("--approach", type=float, default=None, metavar="M",
+                   help="metres driven before each scenario on the truck's own cruise "
+                        "control while the gateway only listens (its trip history); not "
+                        "measured (default 12000; 0 = start the scenario cold)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
@@ -65,10 +69,17 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"unknown method(s) {', '.join(bad)}; known: {', '.join(ev.METHODS)}")
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.approach is not None:
+        from replay.scenarios import approach_road
+
+        longest = approach_road().length
+        if not 0.0 <= args.approach <= longest:
+            raise ConfigError(f"--approach must be 0..{longest:.0f} m, got {args.approach}")
     cfg = ev.EvalConfig(
         methods=tuple(methods), roads=_csv(args.scenarios),
         targets=_csv(args.speeds, float) or ev.TARGETS, mass_error_pct=args.mass_error_pct,
         distance_m=args.distance, jobs=args.jobs,
+        approach_m=ev.APPROACH_M if args.approach is None else args.approach,
         degree={"auto": 0, "linear": 1, "quadratic": 2}[args.fit],
         plots=not args.no_plots, progress=not args.no_progress,
         vecto_dir=str(args.vecto_dir or ev.DEFAULT_VECTO_DIR),

@@ -144,9 +144,11 @@ class TrueDriveline:
         )
 
     def _shift_load(self, load: np.ndarray, vbar: np.ndarray) -> np.ndarray:
-        """The virtual truck's AMT reads the cruise controller's demand (SPN 512), which
-        stays wound up at full demand while the truck runs below the set speed, whoever
-        controls the engine: below the set speed it shifts as at full load."""
+        """With ``cruise_set_mps``: an AMT that reads the cruise controller's demand
+        (SPN 512) whoever controls the engine, which stays wound up at full demand while
+        the truck runs below the set speed: below it, it shifts as at full load. The
+        virtual truck's AMT reads a TSC1's request while one controls the engine, so the
+        evaluation leaves this None (kept to study that kind of truck)."""
         if self.cruise_set_mps is None:
             return load
         return np.where(vbar < self.cruise_set_mps - 0.1, 1.0, load)
@@ -288,10 +290,12 @@ class OraclePlanner:
     name = "oracle"
 
     def __init__(self, params: TruckParams, oracle: OracleSolution,
-                 route: RouteTracker | None = None, l_f: int = L_F) -> None:
+                 route: RouteTracker | None = None, l_f: int = L_F, *,
+                 s_offset_m: float = 0.0) -> None:
         self.model = TrueDriveline(params, oracle.cruise_set_mps)
         self.oracle = oracle
         self.route = route
+        self.s_offset_m = float(s_offset_m)  # route distance where the solution starts
         self.l_f = l_f
         self.steps = 0
         self.failures = 0
@@ -304,6 +308,7 @@ class OraclePlanner:
             self.failures += 1
             raise PlanningError("oracle: position and speed are needed")
         s_route = self.route.route_s(s_now) if self.route is not None else float(s_now)
+        s_route -= self.s_offset_m
         sol = self.oracle.solution
         n = sol.problem.theta.shape[0]
         ds = sol.problem.ds

@@ -145,6 +145,10 @@ class TruckRig:
                 if reset is not None:
                     reset(st.torque_pct)
             self._overridden = overridden
+            if overridden:  # the cruise integrator tracks what the engine delivers
+                track = getattr(getattr(ctrl, "cc", ctrl), "track", None)
+                if track is not None:
+                    track(st.torque_pct)
             st = plant.step(
                 dt,
                 demand,

@@ -173,6 +173,18 @@ class RoadProfile:
         v = None if self.speed_limit is None else np.asarray(self.speed_limit_at(s))
         return RoadProfile(s, z, g, v, self.name, dict(self.meta))
 
+    def then(self, other: RoadProfile, name: str | None = None) -> RoadProfile:
+        """This road followed by ``other`` (its altitude shifted to continue this one's
+        end; speed limits kept only where both roads have them)."""
+        s = np.concatenate((self.s, other.s[1:] + self.length))
+        z = np.concatenate((self.altitude,
+                            other.altitude[1:] - other.altitude[0] + self.altitude[-1]))
+        g = np.concatenate((self.grade, other.grade[1:]))
+        lim = (None if self.speed_limit is None or other.speed_limit is None
+               else np.concatenate((self.speed_limit, other.speed_limit[1:])))
+        return RoadProfile(s, z, g, lim, name or f"{self.name}+{other.name}",
+                           {**self.meta, **other.meta})
+
     def section(self, start_m: float, end_m: float, name: str | None = None) -> RoadProfile:
         """The part between start and end, re-based to s = 0."""
         if not 0 <= start_m < end_m:

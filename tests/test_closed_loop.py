@@ -46,3 +46,24 @@ def test_cruise_control_run_without_gateway(params, road):
     s = res.series.arrays()
     assert s["s"][-1] > 290 and s["fuel_l"][-1] > 0
 
+
+
+def test_approach_only_listens_and_is_not_measured(params, road):
+    core = make_core(road)
+    slots: list = []
+    res = run_closed_loop(make_rig(params, road), core, distance_m=900, plan_from_m=400,
+                          observer=lambda t, f: slots.append((t, f)))
+    # the measured part is what came after the approach
+    assert 480 < res.distance_m < 520 and 15 < res.sim_s < 30
+    s = res.series.arrays()
+    assert s["s"][0] < 5 and s["t"][0] < 0.2 and s["s"][-1] > 490
+    # during the approach the gateway learned (primitives) but never planned or sent
+    t_measured = slots[-1][0] - res.sim_s  # when the approach ended
+    first_tx = next(t for t, f in slots if f is not None)
+    assert first_tx >= t_measured
+    assert core.counts.primitives >= 17 and core.counts.plans == res.plans >= 5
+    assert core.counts.plan_requests > core.counts.plans + 6  # the approach's, dropped
+    assert res.summary()["engaged_share"] > 0.5
+    # the same drive without an approach measures all of it
+    full = run_closed_loop(make_rig(params, road), make_core(road), distance_m=500)
+    assert 495 < full.distance_m < 520

@@ -195,3 +195,65 @@ def test_plan_swap_is_newest_only(road):
     assert core.install_plan(2.5, new)
     assert not core.install_plan(3.0, old)  # late result of an older request: dropped
     assert core.last_error == "new" and core.counts.plans_superseded == 1
+
+
+def _spy_requests(core: GatewayCore) -> list:
+    """Every planning request with what the core knew when it was made."""
+    seen: list = []
+    take = core.take_plan_request
+
+    def spy():
+        prev, engaged = core.plan_current, core.engaged
+        v = core.state.wheel_speed_mps.value
+        req = take()
+        if req is not None:
+            seen.append((req, prev, engaged, v))
+        return req
+
+    core.take_plan_request = spy  # type: ignore[method-assign]
+    return seen
+
+
+def test_next_plan_starts_where_the_current_plan_says_while_following_it(params, road):
+    core = make_core(road)
+    seen = _spy_requests(core)
+    run_closed_loop(make_rig(params, road), core, distance_m=1500)
+    band = core.config.planner.continuity_band_mps
+    followed = 0
+    for req, prev, engaged, v in seen:
+        if prev is None or not engaged or not prev.s_start <= req.s_now <= prev.s_end:
+            assert req.v_now == v  # nothing to follow: the measured speed
+            continue
+        v_plan = prev.speed_at(req.s_now)
+        if abs(v_plan - v) <= band:
+            assert req.v_now == pytest.approx(v_plan)
+            followed += 1
+        else:
+            assert req.v_now == v
+    assert followed >= 10
+    assert core.counts.plan_restarts == sum(
+        1 for req, prev, engaged, v in seen
+        if prev is not None and engaged and prev.s_start <= req.s_now <= prev.s_end
+        and abs(prev.speed_at(req.s_now) - v) > band)
+
+
+def test_continuity_band_zero_plans_from_the_measured_speed(params, road):
+    core = make_core(road, **{"planner.continuity_band_mps": 0.0})
+    seen = _spy_requests(core)
+    run_closed_loop(make_rig(params, road), core, distance_m=800)
+    assert len(seen) >= 10 and all(req.v_now == v for req, _, _, v in seen)
+    # a band too narrow to follow: every plan restarts from the measurement
+    tight = make_core(road, **{"planner.continuity_band_mps": 1e-6})
+    seen2 = _spy_requests(tight)
+    run_closed_loop(make_rig(params, road), tight, distance_m=800)
+    assert tight.counts.plan_restarts >= 5
+    assert all(req.v_now == v for req, _, _, v in seen2)
+
+
+def test_continuity_band_validated():
+    from gateway.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="continuity_band_mps"):
+        load_config(None, {"planner.continuity_band_mps": -1.0})
+    with pytest.raises(ConfigError, match="indifference"):
+        load_config(None, {"planner.indifference": 0.5})

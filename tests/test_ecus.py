@@ -268,3 +268,36 @@ def test_transmission_takes_the_engine_while_shifting() -> None:
     modes = [d.signals["EngineOverrideControlMode"] for d in tsc1]
     assert 1 in modes and 0 in modes  # speed control while shifting, then released
     assert eec1_tx and set(eec1_tx) == {6}  # transmission control in force
+
+
+def _hold_tsc1(rig: TruckRig, torque_pct: float, seconds: float) -> list[tuple[float, float, int]]:
+    """Send a TSC1 torque request every 10 ms; (speed, SPN 512 demand, gear) per second."""
+    cmd = Tsc1Command(OverrideMode.TORQUE_CONTROL, torque_pct=torque_pct, priority=1)
+    out = []
+    for k in range(1, round(seconds * 100) + 1):
+        t = k * 0.01
+        rig.step(t)
+        aid, data = encode_tsc1(cmd, k % 8, GATEWAY_SA)
+        rig.receive(t, aid, data)
+        if k % 100 == 0:
+            st = rig.plant.state
+            out.append((st.v, st.demand_pct, st.gear))
+    return out
+
+
+def test_overridden_cruise_tracks_the_engine_and_does_not_drive_the_gears() -> None:
+    # a TSC1 holds the truck about 0.5 m/s under the cruise set speed for 40 s: the
+    # cruise integrator follows the delivered torque (no wind-up), SPN 512 stays at
+    # actual torque plus the proportional part, and the AMT shifts on the TSC1 request
+    params = TruckParams.default(40000)
+    rig = TruckRig(params, RoadProfile.flat(50_000), CruiseController(V, mass_kg=40000),
+                   RigConfig(dt_s=0.01), v0=V - 0.5)
+    trace = _hold_tsc1(rig, 38.0, 40.0)
+    cc = rig.controller
+    assert isinstance(cc, CruiseController)
+    st = rig.plant.state
+    assert cc._i == pytest.approx(st.torque_pct, abs=1.0)
+    for v, demand, gear in trace[10:]:
+        assert V - 1.5 < v < V  # below the set speed the whole time
+        assert demand < 38.0 + cc.kp * (V - v) + 3.0 < 100.0
+        assert gear == params.gearbox.n_gears  # no downshift from a cruise it ignores

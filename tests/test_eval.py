@@ -107,8 +107,8 @@ def test_eval_trucks_are_outside_the_fleet() -> None:
 
 def test_tiny_evaluation_end_to_end(tmp_path) -> None:
     cfg = ev.EvalConfig(methods=("pcc", "cc", "oracle", "npc_nvformer"), roads=("crest",),
-                        targets=(20.5, 22.5), distance_m=700.0, jobs=1, progress=False,
-                        model_dir=str(tmp_path / "no-model"))
+                        targets=(20.5, 22.5), distance_m=700.0, approach_m=600.0, jobs=1,
+                        progress=False, model_dir=str(tmp_path / "no-model"))
     res = ev.evaluate(cfg, tmp_path / "out", "tiny")
     ok = [r for r in res.rows if r["status"] == "ok"]
     assert len(ok) == 6, res.rows
@@ -139,7 +139,7 @@ def test_tiny_evaluation_end_to_end(tmp_path) -> None:
 
 def test_cli_json_last_line(tmp_path, capsys) -> None:
     rc = main(["eval", "--scenarios", "flat", "--speeds", "21,22", "--distance", "400",
-               "--jobs", "1", "--methods", "cc,pcc", "--json", "--no-progress",
+               "--approach", "0", "--jobs", "1", "--methods", "cc,pcc", "--json", "--no-progress",
                "--no-plots", "--out", str(tmp_path)])
     assert rc == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
@@ -151,6 +151,31 @@ def test_cli_json_last_line(tmp_path, capsys) -> None:
 def test_cli_rejects_unknown_names(tmp_path) -> None:
     assert main(["eval", "--methods", "magic", "--out", str(tmp_path)]) != 0
     assert main(["eval", "--scenarios", "atlantis", "--out", str(tmp_path)]) != 0
+    assert main(["eval", "--approach", "-5", "--out", str(tmp_path)]) != 0
+    assert main(["eval", "--approach", "50000", "--out", str(tmp_path)]) != 0
+
+
+def test_subset_keeps_each_scenario_on_its_truck() -> None:
+    from replay.scenarios import scenario_names
+
+    names = scenario_names()
+    cfg = ev.EvalConfig(methods=("cc",), targets=(21.0,))
+    full = {s.road: s.road_index for s in ev.specs_for(cfg, names, ("cc",), None)}
+    sub = ev.specs_for(cfg, ("crest", "flat"), ("cc",), None)
+    assert [s.road_index for s in sub] == [full["crest"], full["flat"]]
+    assert all(s.approach_m == ev.APPROACH_M for s in sub)
+
+
+def test_the_approach_is_driven_but_not_measured() -> None:
+    cold = ev.run_one(ev.RunSpec("pcc", "crest", 21.0, 5, distance_m=600.0, approach_m=0.0))
+    warm = ev.run_one(ev.RunSpec("pcc", "crest", 21.0, 5, distance_m=600.0,
+                                 approach_m=1_500.0))
+    for row in (cold, warm):
+        assert row["status"] == "ok", row
+        assert 590.0 < row["distance_m"] < 640.0 and row["plans"] >= 5
+    # the same 600 m measured after a different start: close, not identical
+    assert warm["fuel_l"] != cold["fuel_l"]
+    assert warm["fuel_l"] == pytest.approx(cold["fuel_l"], rel=0.5)
 
 
 def test_npc_method_drives_with_an_exported_model(tmp_path) -> None:
@@ -166,7 +191,7 @@ def test_npc_method_drives_with_an_exported_model(tmp_path) -> None:
 
     export_checkpoint(random_checkpoint("lstm", windows, seed=3), tmp_path / "lstm")
     cfg = ev.EvalConfig(methods=("npc_lstm",), roads=("flat",), targets=(21.0,),
-                        distance_m=600.0, jobs=1, progress=False, plots=False,
+                        distance_m=600.0, approach_m=0.0, jobs=1, progress=False, plots=False,
                         write_series=False, model_dir=str(tmp_path / "lstm"))
     res = ev.evaluate(cfg, None, "npc")
     (row,) = res.rows

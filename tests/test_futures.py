@@ -188,3 +188,20 @@ def test_random_profiles_always_give_sane_candidates(waves, v0, v_t, limit, x):
     key_after_start = fs.key_v[:, 1:]
     assert np.all(key_after_start >= min(lo_w, limit or lo_w) - 1e-9)
     assert np.all(key_after_start <= hi_w + 1e-9)
+
+
+def test_detrended_reference_ignores_a_constant_grade():
+    z = -0.015 * S  # a steady 1.5 % descent over the whole horizon
+    wide = dict(window_mps=10.0, v_min=5.0, v_max=30.0)
+    fs = FutureSampler(FutureConfig(**wide)).sample_arrays(21.0, 22.0, z, theta_of(z))
+    np.testing.assert_allclose(fs.v_ref, 21.0)  # no reason to trade speed for height
+    # the bounds at both anchors straddle the present speed, so holding it is a candidate
+    assert fs.bounds[0, 0] < 21.0 < fs.bounds[0, 1] and fs.bounds[1, 0] < 21.0 < fs.bounds[1, 1]
+    raw = FutureSampler(FutureConfig(detrend=False, **wide)).sample_arrays(
+        21.0, 22.0, z, theta_of(z))
+    expect = np.sqrt(21.0 ** 2 + 2 * G * 0.5 * 0.015 * S[-1])
+    assert raw.v_ref[-1] == pytest.approx(expect)  # the raw line climbs with the descent
+    # a crest on top of the grade still shapes the detrended line
+    zc = z + crest(h=10.0)
+    fc = FutureSampler(FutureConfig(**wide)).sample_arrays(21.0, 22.0, zc, theta_of(zc))
+    assert fc.v_ref[24] < 20.0 and fc.v_ref[-1] == pytest.approx(21.0)

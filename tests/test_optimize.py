@@ -92,3 +92,31 @@ def test_all_nan_and_bad_shapes_raise():
         Optimizer().optimize(0, *make(2), float("nan"), 0.0)
     with pytest.raises(ValueError):
         OptimizerConfig(w1=-1.0)
+
+
+def test_indifference_band_prefers_the_candidate_nearest_the_target():
+    fut, pred = make(3, fuel=0.02)  # 1.2 L each over the horizon
+    fut[0, :30, 0], fut[0, 30:, 0] = 22.5, 21.5  # right mean speed, 0.5 m/s off point by point
+    pred[0, :, 2] = 0.0199  # 0.5 % cheaper: inside a 2 % band
+    fut[2, :, 0] = 22.0
+    pred[2, :, 2] = 0.0201
+    plan = Optimizer(OptimizerConfig(indifference=0.02)).optimize(0, fut, pred, 22.0, 0.0)
+    assert plan.index == 1  # holds the target exactly, 0.5 % dearer than the arg-min
+    assert plan.ranking[0] == 1 and sorted(plan.ranking.tolist()) == [0, 1, 2]
+    assert plan.cost.total == pytest.approx(plan.costs[1])
+    # the rest of the ranking stays by cost
+    assert list(plan.ranking[1:]) == [0, 2]
+    # no band: the plain arg-min
+    assert Optimizer(OptimizerConfig(indifference=0.0)).optimize(
+        0, fut, pred, 22.0, 0.0).index == 0
+    # a saving larger than the band is taken
+    pred[0, :, 2] = 0.019  # 5 % cheaper
+    assert Optimizer(OptimizerConfig(indifference=0.02)).optimize(
+        0, fut, pred, 22.0, 0.0).index == 0
+
+
+def test_indifference_validated():
+    with pytest.raises(ValueError, match="indifference"):
+        OptimizerConfig(indifference=-0.1)
+    with pytest.raises(ValueError, match="indifference"):
+        OptimizerConfig(indifference=1.0)

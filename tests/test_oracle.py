@@ -92,3 +92,11 @@ def test_planner_follows_the_solution_and_pads_the_end(truck: TruckParams, hill)
         pl.plan(3.0, None, VT, s_now=hill.length + 1000.0)
     with pytest.raises(PlanningError):
         pl.plan(3.0, None, None, s_now=100.0)
+    # a solution that starts further down the route (after an approach): the same plan
+    shifted = OraclePlanner(truck, sol, s_offset_m=12_000.0)
+    q = shifted.plan(1.0, None, VT, s_now=12_000.0)
+    np.testing.assert_allclose(q.v, p.v)
+    np.testing.assert_allclose(q.f, p.f)
+    assert q.s_start == 12_000.0
+    with pytest.raises(PlanningError, match="outside the route"):
+        shifted.plan(1.0, None, VT, s_now=11_000.0)  # still on the approach

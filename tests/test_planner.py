@@ -11,6 +11,7 @@ from gateway.accumulate import Primitive
 from gateway.bench_plan import add_arguments, run
 from gateway.features import L_F
 from gateway.futures import FutureConfig
+from gateway.optimize import OptimizerConfig
 from gateway.plan_types import PlanningError
 from gateway.planner import Planner, PlanStepConfig
 from gateway.road import Route, RouteTracker
@@ -47,7 +48,10 @@ def test_plan_step_end_to_end():
     assert np.all((plan.v >= 19.0 - 1e-6) | (plan.s < plan.s_start + 1000))
     np.testing.assert_allclose(plan.v, step.futures.futures[plan.index, :, 0])
     np.testing.assert_allclose(plan.f, step.predictions[plan.index, :, 2])
-    assert plan.cost.total == pytest.approx(np.nanmin(plan.costs))
+    # the chosen plan is the cheapest or, within the optimizer's indifference band, the
+    # one nearest the target speed
+    best = np.nanmin(plan.costs)
+    assert best <= plan.cost.total <= best * (1 + planner.optimizer.config.indifference) + 1e-9
     assert plan.info["tier"] == int(Tier.FULL) and plan.info["route_state"] == "on_route"
     assert pred.calls == 1
 
@@ -58,7 +62,17 @@ def test_ranking_on_a_hill_is_by_cost():
     planner = Planner(PhysicsTestDoublePredictor(), RouteTracker(route(hill_at=s_now + 1500)))
     step = planner.step(0.0, st, 22.0, v_target=22.0)
     costs = step.plan.costs[step.plan.ranking]
-    assert np.all(np.diff(costs) >= 0) and step.plan.ranking[0] == step.plan.index
+    # the chosen plan first (the cheapest or one inside the indifference band), the rest
+    # by cost
+    assert step.plan.ranking[0] == step.plan.index
+    assert np.all(np.diff(costs[1:]) >= 0)
+    band = planner.optimizer.config.indifference
+    assert costs[0] <= np.nanmin(costs) * (1 + band) + 1e-9
+    plain = Planner(PhysicsTestDoublePredictor(), RouteTracker(route(hill_at=s_now + 1500)),
+                    optimizer=OptimizerConfig(indifference=0.0))
+    p0 = plain.step(0.0, st, 22.0, v_target=22.0).plan
+    c0 = p0.costs[p0.ranking]
+    assert np.all(np.diff(c0) >= 0) and p0.ranking[0] == p0.index
     assert step.plan.info["anchors"] >= 1  # the hill was seen
     fuel = step.predictions[:, :, 2].sum(axis=1)
     assert fuel.max() > fuel.min() * 1.01  # the candidates really differ in fuel

@@ -113,3 +113,19 @@ def test_generator_realistic() -> None:
     changes = np.nonzero(np.diff(sign))[0] * 10.0
     gaps = np.diff(changes)
     assert np.median(gaps) > 500 and np.median(gaps) < 8000
+
+
+def test_then_continues_the_altitude() -> None:
+    from replay.scenarios import approach_road, load_scenario
+
+    a = approach_road()
+    assert a.length == 12_000.0 and a.altitude[0] == pytest.approx(a.altitude[-1], abs=1e-6)
+    crest = load_scenario("crest")
+    both = a.then(crest)
+    assert both.length == pytest.approx(a.length + crest.length)
+    assert both.altitude_at(a.length) == pytest.approx(a.altitude[-1])
+    for x in (500.0, 5_000.0, 9_900.0):
+        assert both.altitude_at(a.length + x) - both.altitude_at(a.length) == pytest.approx(
+            crest.altitude_at(x) - crest.altitude[0])
+        assert both.grade_at(a.length + x) == pytest.approx(crest.grade_at(x))
+    assert both.speed_limit is None and both.name == "approach+crest"

@@ -44,6 +44,21 @@ def demo_route(length_m: float = 10_000.0, step_m: float = 10.0) -> RoadProfile:
     return RoadProfile.from_altitude(s, z, name=DEMO)
 
 
+# the approach: varied grades (so the gateway's past sampler finds different working
+# conditions), net zero climb, 12 km, ending on the flat
+APPROACH_SEGMENTS: tuple[tuple[float, float], ...] = (
+    (500, 0.0), (1500, 1.5), (1000, -1.0), (1500, 2.5), (1500, -2.5), (1000, 1.0),
+    (1500, -1.5), (1500, 3.0), (1500, -3.0), (500, 0.0),
+)
+
+
+def approach_road() -> RoadProfile:
+    """The 12 km stretch an evaluation drives before its scenario (see ``replay.eval``)."""
+    from replay.scenarios.generate import from_template
+
+    return from_template("approach", APPROACH_SEGMENTS)
+
+
 def load_scenario(name: str) -> RoadProfile:
     """A scenario by name (see ``scenario_names()``), or ``"demo"`` for the demo route."""
     if name == DEMO:

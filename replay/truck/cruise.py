@@ -1,7 +1,10 @@
 """Cruise control: PI on speed producing a torque demand, downhill overspeed limit.
 
 The controller engages bumplessly (its integrator starts from the torque in force),
-winds its integrator only while the demand is not saturated, and above the set speed
+winds its integrator only while the demand is not saturated, tracks the engine's
+actual torque while an external TSC1 overrides it (tracking anti-windup: its demand is
+not what the engine delivers, so it must not integrate the speed error it cannot
+correct; SPN 512 then reads actual torque plus the proportional part), and above the set speed
 plus ``retarder_overspeed_mps`` applies the retarder, above ``brake_overspeed_mps``
 also the service brakes (constant-speed downhill control of a real truck).
 """
@@ -65,6 +68,12 @@ class CruiseController(Controller):
     def reset(self, torque_pct: float | None = None) -> None:
         """Disengage; the next command engages from ``torque_pct`` (or the state's)."""
         self._i = None if torque_pct is None else max(0.0, torque_pct)
+
+    def track(self, torque_pct: float) -> None:
+        """Overridden this step (a TSC1 controls the engine): the integrator follows the
+        torque the engine delivers, so the demand stays consistent with it and taking
+        over again is bumpless."""
+        self._i = min(max(torque_pct, 0.0), self.max_demand_pct)
 
     def demand(self, v: float, torque_pct: float, dt: float) -> float:
         if self._i is None:

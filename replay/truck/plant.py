@@ -32,6 +32,7 @@ from typing import Protocol
 import numpy as np
 
 from gateway.errors import ConfigError
+from gateway.j1939.tsc1_types import OverrideMode
 from replay.truck.dynamics import Dynamics, integrate
 from replay.truck.engine import DemandSource, Engine, EngineDemand, TorqueMode
 from replay.truck.gearbox import Gearbox
@@ -352,7 +353,19 @@ class Plant:
             self.locked = False
         # gear selection (only while driving with the clutch closed)
         if self.locked and not shifting and not clutch_pressed:
-            drv = min(driver_nm, target) if demand.override == 0 else driver_nm
+            # the shift map reads the torque the engine is asked for: the driver's /
+            # cruise demand (capped by the engine's limits), or, while a TSC1 controls the
+            # engine's torque (torque control, torque limit), that request -- a cruise
+            # control that is overridden does not drive the gear choice (an ACC or PCC
+            # slowing the truck must not cause downshifts). Under speed control (a
+            # governed engine speed) the driver's demand, as before.
+            ov = demand.override
+            if ov == OverrideMode.NO_OVERRIDE:
+                drv = min(driver_nm, target)
+            elif ov == OverrideMode.SPEED_CONTROL:
+                drv = driver_nm
+            else:
+                drv = target
             g = gb.select(v, drv, dyn.road_force(v, slope), eng.actual_nm)
             if g != gb.gear:
                 gb.begin_shift(g)
