@@ -63,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 # -- configuration -------------------------------------------------------------------------
-def _parse_override(text: str) -> tuple[str, Any]:
+def parse_override(text: str) -> tuple[str, Any]:
     import tomllib
 
     key, sep, raw = text.partition("=")
@@ -77,7 +77,7 @@ def _parse_override(text: str) -> tuple[str, Any]:
 
 
 def config_from_args(args: argparse.Namespace) -> GatewayConfig:
-    overrides: dict[str, Any] = dict(_parse_override(o) for o in args.overrides)
+    overrides: dict[str, Any] = dict(parse_override(o) for o in args.overrides)
     flag_keys = {"planner": "planner.planner", "model": "planner.model_dir",
                  "route": "planner.route", "route_offset": "planner.route_offset_m",
                  "target_speed": "planner.target_speed_mps", "record": "recording.path"}

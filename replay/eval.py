@@ -82,6 +82,9 @@ class RunSpec:
     model_dir: str | None = None  # NPC model directory (None: the shipped one)
     models_root: str | None = None  # a directory with nvformer/, lstm/, transformer/
     approach_m: float = APPROACH_M  # 0: the scenario from a cold start
+    # gateway configuration overrides (dotted keys, as ``npc run --set``) for every method
+    # that drives through the gateway
+    overrides: tuple[tuple[str, Any], ...] = ()
 
     @property
     def key(self) -> str:
@@ -188,7 +191,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
 
 
 def _run(spec: RunSpec) -> dict[str, Any]:
-    from gateway.config import GatewayConfig, with_target
+    from gateway.config import load_config, with_target
     from gateway.core import GatewayCore
     from replay.closed_loop import route_from_road, run_closed_loop
     from replay.rig import TruckRig
@@ -209,7 +212,7 @@ def _run(spec: RunSpec) -> dict[str, Any]:
     out: dict[str, Any] = {"mass_kg": params.gross_mass_kg, "truck": params.name}
     core = None
     if spec.method != "cc":
-        config = with_target(GatewayConfig(), vt)
+        config = with_target(load_config(None, dict(getattr(spec, "overrides", ()))), vt)
         route = route_from_road(road)
         if spec.method == "pcc":
             from gateway.pcc import PccVehicleModel, build_planner
@@ -583,6 +586,7 @@ class EvalConfig:
     mass_error_pct: float = 8.5
     distance_m: float | None = None
     approach_m: float = APPROACH_M
+    overrides: tuple[tuple[str, Any], ...] = ()  # gateway configuration (``--set``)
     jobs: int = 2
     degree: int = 0  # 0 = auto (quadratic with >= 5 speeds, else linear)
     v_read: float = V_READ
@@ -617,6 +621,7 @@ def specs_for(cfg: EvalConfig, roads: Sequence[str], methods: Sequence[str],
     # a scenario keeps its truck (index in the full list) when a subset is run
     return [RunSpec(m, road, float(v), names.index(road) if road in names else i,
                     cfg.masses_kg, cfg.mass_error_pct, approach_m=cfg.approach_m,
+                    overrides=cfg.overrides,
                     distance_m=cfg.distance_m, vecto_dir=cfg.vecto_dir,
                     series_dir=None if series_dir is None else str(series_dir),
                     model_dir=cfg.model_dir, models_root=cfg.models_root)

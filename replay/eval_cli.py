@@ -48,6 +48,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="metres driven before each scenario on the truck's own cruise "
                         "control while the gateway only listens (its trip history); not "
                         "measured (default 12000; 0 = start the scenario cold)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="gateway configuration override for every method that drives "
+                        "through the gateway, as in npc run (e.g. planner.indifference=0); "
+                        "repeatable")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
@@ -75,11 +79,17 @@ def run(args: argparse.Namespace) -> int:
         longest = approach_road().length
         if not 0.0 <= args.approach <= longest:
             raise ConfigError(f"--approach must be 0..{longest:.0f} m, got {args.approach}")
+    from gateway.config import load_config
+    from gateway.runtime_cli import parse_override
+
+    overrides = tuple(parse_override(o) for o in args.overrides)
+    load_config(None, dict(overrides))  # a bad key or value fails here, before any drive
     cfg = ev.EvalConfig(
         methods=tuple(methods), roads=_csv(args.scenarios),
         targets=_csv(args.speeds, float) or ev.TARGETS, mass_error_pct=args.mass_error_pct,
         distance_m=args.distance, jobs=args.jobs,
         approach_m=ev.APPROACH_M if args.approach is None else args.approach,
+        overrides=overrides,
         degree={"auto": 0, "linear": 1, "quadratic": 2}[args.fit],
         plots=not args.no_plots, progress=not args.no_progress,
         vecto_dir=str(args.vecto_dir or ev.DEFAULT_VECTO_DIR),

@@ -217,3 +217,21 @@ def test_oracle_bound_rows_never_narrow_the_comparison() -> None:
     full = ev.aggregate([r for r in rows + dp if r["road"] == "r1"],
                         ("pcc", "oracle", "oracle_dp"))
     assert full["oracle_dp"].fuel_l_per_100km == pytest.approx(27.0)
+
+
+def test_set_overrides_reach_the_gateway_and_bad_keys_fail_early(tmp_path, capsys) -> None:
+    spec = ev.RunSpec("pcc", "flat", 21.0, 0, distance_m=500.0, approach_m=0.0,
+                      overrides=(("planner.continuity_band_mps", 0.0),))
+    row = ev.run_one(spec)
+    assert row["status"] == "ok" and row["plans"] >= 5
+    bad = ev.run_one(ev.RunSpec("pcc", "flat", 21.0, 0, distance_m=300.0, approach_m=0.0,
+                                overrides=(("planner.indifference", 0.9),)))
+    assert bad["status"] == "error" and "indifference" in bad["detail"]
+    # the CLI checks the overrides before driving anything
+    assert main(["eval", "--set", "planner.nope=1", "--out", str(tmp_path)]) != 0
+    assert main(["eval", "--set", "planner.indifference=0.9", "--out", str(tmp_path)]) != 0
+    rc = main(["eval", "--scenarios", "flat", "--speeds", "21", "--distance", "300",
+               "--approach", "0", "--jobs", "1", "--methods", "cc,pcc", "--json",
+               "--no-progress", "--no-plots", "--set", "planner.indifference=0",
+               "--out", str(tmp_path / "ok")])
+    assert rc == 0
