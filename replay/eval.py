@@ -212,7 +212,7 @@ def _run(spec: RunSpec) -> dict[str, Any]:
     out: dict[str, Any] = {"mass_kg": params.gross_mass_kg, "truck": params.name}
     core = None
     if spec.method != "cc":
-        config = with_target(load_config(None, dict(getattr(spec, "overrides", ()))), vt)
+        config = with_target(load_config(None, dict(spec.overrides)), vt)
         route = route_from_road(road)
         if spec.method == "pcc":
             from gateway.pcc import PccVehicleModel, build_planner
