@@ -202,12 +202,18 @@ def _run(spec: RunSpec) -> dict[str, Any]:
     vt = float(spec.v_target)
     distance = (scenario.length if spec.distance_m is None
                 else min(spec.distance_m, scenario.length))
-    approach = max(0.0, float(spec.approach_m))
+    approach = float(spec.approach_m)
     road = scenario
     if approach > 0.0:
         from replay.scenarios import approach_road
 
-        road = approach_road().section(0.0, approach).then(scenario)
+        lead = approach_road()
+        if approach > lead.length:
+            raise ValueError(f"approach {approach:.0f} m is longer than the approach road "
+                             f"({lead.length:.0f} m)")
+        road = lead.section(0.0, approach).then(scenario)
+    elif approach < 0.0:
+        raise ValueError(f"approach must be >= 0 m, got {approach}")
     rig = TruckRig(params, road, CruiseController(vt, mass_kg=params.gross_mass_kg), v0=vt)
     out: dict[str, Any] = {"mass_kg": params.gross_mass_kg, "truck": params.name}
     core = None

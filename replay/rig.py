@@ -139,16 +139,14 @@ class TruckRig:
             t_next = self._t_plant + dt
             demand = arb.resolve(t_next, cmd.demand_pct, src, not cmd.cruise_active)
             overridden = demand.override in _CONTROL_MODES
-            if self._overridden and not overridden:
-                # TSC1 control ended: the driver / cruise takes over bumplessly
-                reset = getattr(getattr(ctrl, "cc", ctrl), "reset", None)
-                if reset is not None:
-                    reset(st.torque_pct)
+            # while a TSC1 controls the engine the cruise integrator tracks what the engine
+            # delivers; when that ends, the driver / cruise takes over bumplessly
+            if overridden or self._overridden:
+                cruise = getattr(ctrl, "cc", ctrl)  # a driver model holds its cruise as .cc
+                follow = getattr(cruise, "track" if overridden else "reset", None)
+                if follow is not None:
+                    follow(st.torque_pct)
             self._overridden = overridden
-            if overridden:  # the cruise integrator tracks what the engine delivers
-                track = getattr(getattr(ctrl, "cc", ctrl), "track", None)
-                if track is not None:
-                    track(st.torque_pct)
             st = plant.step(
                 dt,
                 demand,

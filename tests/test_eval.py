@@ -235,3 +235,9 @@ def test_set_overrides_reach_the_gateway_and_bad_keys_fail_early(tmp_path, capsy
                "--no-progress", "--no-plots", "--set", "planner.indifference=0",
                "--out", str(tmp_path / "ok")])
     assert rc == 0
+
+
+def test_an_impossible_approach_is_an_error_row() -> None:
+    for a in (-1.0, 50_000.0):
+        row = ev.run_one(ev.RunSpec("cc", "flat", 21.0, 0, distance_m=200.0, approach_m=a))
+        assert row["status"] == "error" and "approach" in row["detail"]
