@@ -57,10 +57,6 @@ class ControllerConfig:
     speed_limit_margin_mps: float = 1.0
 
 
-def _ref_speed(plan: Plan, s: float) -> float:
-    return plan.speed_at(s)
-
-
 def _ff_torque(plan: Plan, s: float) -> float:
     u = int(np.searchsorted(plan.s, s, side="left"))
     return float(plan.T[min(max(u, 0), plan.T.shape[0] - 1)])
@@ -114,10 +110,10 @@ class Controller:
             self._s += v * dt
         pos = self._s if self._s is not None else plan.s_start
         ahead = pos + v * c.preview_s
-        v_ref, ff = _ref_speed(plan, ahead), _ff_torque(plan, pos)
+        v_ref, ff = plan.speed_at(ahead), _ff_torque(plan, pos)
         w = 1.0 if c.blend_s <= 0 else min(1.0, (t - self._t_change) / c.blend_s)
         if self._old is not None and w < 1.0:
-            v_ref = (1 - w) * _ref_speed(self._old, ahead) + w * v_ref
+            v_ref = (1 - w) * self._old.speed_at(ahead) + w * v_ref
             ff = (1 - w) * _ff_torque(self._old, pos) + w * ff
         elif w >= 1.0:
             self._old = None

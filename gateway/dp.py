@@ -82,15 +82,14 @@ def geared_transitions(
     ratios: np.ndarray, wheel_radius_m: float, mass_eq_kg: np.ndarray, mass_kg: float,
     c_rr: float, k_air: float, rule: ShiftRule, engine_torque: ArrayFn2, full_load: ArrayFn,
     drag: ArrayFn, fuel_gph: ArrayFn2, fuel_density_g_per_l: float,
-    shift_load: ArrayFn2 | None = None, fired_min_nm: float = 0.0,
+    fired_min_nm: float = 0.0,
 ) -> Transitions:
     """Vectorised transitions of a truck with a stepped gearbox.
 
     ``ratios`` (G,) overall ratios (gear x axle) of the gears considered, ``mass_eq_kg``
     (G,) mass plus rotating inertias in each; ``engine_torque(wheel_torque, rpm, k)``
     -> engine torque incl. driveline losses and auxiliaries for gear column ``k``
-    (vectorised over a trailing gear axis). ``shift_load(load, vbar)``, when given, is
-    the load the shift rule sees (a gearbox that reads another demand than the torque).
+    (vectorised over a trailing gear axis).
     ``fired_min_nm``: the smallest torque a fired engine is asked for; a move needing a
     torque between the drag curve and this is infeasible (a TSC1 request of 0 % cuts
     the fuel and the engine motors on its drag curve: nothing in between exists).
@@ -110,8 +109,6 @@ def geared_transitions(
     in_range = (rpm >= rule.n_min_rpm) & (rpm <= rule.n_max_rpm)
     can = in_range & (t_e <= full)
     load = np.clip(t_e / np.maximum(full, 1.0), 0.0, 1.0)
-    if shift_load is not None:
-        load = shift_load(load, vbar)
     n_low = rule.n_low_base_rpm + (rule.n_low_full_rpm - rule.n_low_base_rpm) * load
     econ = can & (rpm >= n_low) & (t_e <= full * (1.0 - rule.econ_reserve))
     n_g = ratios.shape[0]

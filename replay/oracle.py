@@ -76,9 +76,8 @@ def _through_loss(t_out: np.ndarray, n_in: np.ndarray, c0: np.ndarray, c1: np.nd
 class TrueDriveline:
     """The virtual truck's physics as the DP needs it (a ``gateway.pcc.DrivelineModel``)."""
 
-    def __init__(self, params: TruckParams, cruise_set_mps: float | None = None) -> None:
+    def __init__(self, params: TruckParams) -> None:
         self.params = p = params
-        self.cruise_set_mps = cruise_set_mps
         gb = p.gearbox
         self._overall = np.asarray(gb.ratios, dtype=np.float64) * gb.axle_ratio
         self._ig = np.asarray(gb.ratios, dtype=np.float64)
@@ -139,19 +138,9 @@ class TrueDriveline:
             mass_eq_kg=self._m_eq[sel], mass_kg=p.gross_mass_kg, c_rr=p.c_rr,
             k_air=0.5 * p.air_density * p.cda_m2, rule=self.rule, engine_torque=engine_torque,
             full_load=self.full_load, drag=self.drag, fuel_gph=self._fuel,
-            fuel_density_g_per_l=p.fuel_density_kg_m3, shift_load=self._shift_load,
+            fuel_density_g_per_l=p.fuel_density_kg_m3,
             fired_min_nm=FIRED_MIN_SHARE * p.engine.reference_torque_nm,
         )
-
-    def _shift_load(self, load: np.ndarray, vbar: np.ndarray) -> np.ndarray:
-        """With ``cruise_set_mps``: an AMT that reads the cruise controller's demand
-        (SPN 512) whoever controls the engine, which stays wound up at full demand while
-        the truck runs below the set speed: below it, it shifts as at full load. The
-        virtual truck's AMT reads a TSC1's request while one controls the engine, so the
-        evaluation leaves this None (kept to study that kind of truck)."""
-        if self.cruise_set_mps is None:
-            return load
-        return np.where(vbar < self.cruise_set_mps - 0.1, 1.0, load)
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,7 +176,6 @@ class OracleSolution:
     distance_m: float
     trajectory: Rollout
     terminal_l: float = 0.0  # fuel value of the kinetic energy left below v0 at the end
-    cruise_set_mps: float | None = None
 
     @property
     def fuel_l_per_100km(self) -> float:
@@ -221,13 +209,12 @@ def _problem(model: TrueDriveline, theta: np.ndarray, vg: np.ndarray, lams: np.n
 
 
 def solve_oracle(params: TruckParams, theta: np.ndarray, v_target: float, v0: float,
-                 config: OracleConfig | None = None, *, duration_s: float | None = None,
-                 cruise_set_mps: float | None = None) -> OracleSolution:
+                 config: OracleConfig | None = None, *, duration_s: float | None = None
+                 ) -> OracleSolution:
     """Minimum fuel over the whole route (``theta`` per 50 m stage) for the time
-    ``duration_s`` (default: length / v_target), starting at ``v0``. ``cruise_set_mps``:
-    the truck's cruise set speed, whose demand its AMT reads (see ``TrueDriveline``)."""
+    ``duration_s`` (default: length / v_target), starting at ``v0``."""
     cfg = config or OracleConfig()
-    model = TrueDriveline(params, cruise_set_mps)
+    model = TrueDriveline(params)
     theta = np.asarray(theta, dtype=np.float64)
     n = theta.shape[0]
     length = n * cfg.ds
@@ -268,7 +255,7 @@ def solve_oracle(params: TruckParams, theta: np.ndarray, v_target: float, v0: fl
     traj = rollout(model, one, v0)
     return OracleSolution(one, float(sol.problem.lam[b]), float(v_target), float(v0),
                           float(traj.dt_s.sum()), float(traj.fuel_l.sum()), length, traj,
-                          float(traj.terminal[0]), cruise_set_mps)
+                          float(traj.terminal[0]))
 
 
 def _single(sol: DpSolution, b: int) -> DpSolution:
@@ -292,7 +279,7 @@ class OraclePlanner:
     def __init__(self, params: TruckParams, oracle: OracleSolution,
                  route: RouteTracker | None = None, l_f: int = L_F, *,
                  s_offset_m: float = 0.0) -> None:
-        self.model = TrueDriveline(params, oracle.cruise_set_mps)
+        self.model = TrueDriveline(params)
         self.oracle = oracle
         self.route = route
         self.s_offset_m = float(s_offset_m)  # route distance where the solution starts
