@@ -264,6 +264,14 @@ class OnnxPredictor:
             )
         self._ctx_key: bytes | None = None
         self._ctx_value: np.ndarray | None = None
+        # the statistics tiled along the horizon: (n, l_f, 3) arrays are then scaled as
+        # (n, l_f * 3) rows with a contiguous inner loop (the same float64 arithmetic as
+        # Normalization.normalize/denormalize, a quarter of the time at n = 400)
+        norm = self.info.norm
+        self._in_lo = np.tile(norm.lo[KNOWN_IDX], L_F)  # (l_f * 3,)
+        self._in_span = np.tile(norm.span[KNOWN_IDX], L_F)
+        self._out_lo = np.tile(norm.lo[PRED_IDX], L_F)
+        self._out_span = np.tile(norm.span[PRED_IDX], L_F)
         self.context_runs = 0  # Sample Former runs (refreshes), for tests and logs
         self.context_hits = 0  # predictions served from the cached context
 
@@ -322,10 +330,17 @@ class OnnxPredictor:
         futures = np.asarray(futures)
         self._check_shapes(samples, latest, futures)
         norm = self.info.norm
+        n = futures.shape[0]
+        fut = np.subtract(futures.reshape(n, -1), self._in_lo)  # float64 (n, l_f * 3)
+        np.divide(fut, self._in_span, out=fut)
         out = self.predict_normalized(
-            norm.normalize(samples), norm.normalize(latest), norm.normalize(futures, KNOWN_IDX)
+            norm.normalize(samples), norm.normalize(latest),
+            fut.astype(np.float32).reshape(futures.shape),
         )
-        return norm.denormalize(out, PRED_IDX)
+        phys = out.reshape(n, -1).astype(np.float64)  # (n, l_f * 3)
+        phys *= self._out_span
+        phys += self._out_lo
+        return phys.reshape(out.shape)
 
 
 def load_predictor(

@@ -30,6 +30,25 @@ from models.config import context_tokens
 
 log = logging.getLogger(__name__)
 OPSET = 17
+MS_DOMAIN = "com.microsoft"  # onnxruntime's contrib operators (MultiHeadAttention)
+
+
+def place_attention_bias(proto: Any) -> int:
+    """Move each masked MultiHeadAttention's bias from input 3 to ``attention_bias`` (5).
+
+    ``models.layers._FusedAttention`` can only write inputs in order; onnxruntime reads
+    input 3 as the projection bias and 4 as a key padding mask, both absent here.
+    Returns the number of nodes changed.
+    """
+    changed = 0
+    for node in proto.graph.node:
+        if node.domain == MS_DOMAIN and node.op_type == "MultiHeadAttention" \
+                and len(node.input) == 4:
+            q, k, v, bias = node.input
+            del node.input[:]
+            node.input.extend([q, k, v, "", "", bias])
+            changed += 1
+    return changed
 
 
 class _Context(nn.Module):
@@ -102,8 +121,10 @@ def _export(
             opset_version=OPSET,
             do_constant_folding=True,
             dynamo=False,
+            custom_opsets={MS_DOMAIN: 1},
         )
     proto = onnx.load(str(path))
+    place_attention_bias(proto)
     del proto.metadata_props[:]
     for key, value in meta.items():
         entry = proto.metadata_props.add()

@@ -11,6 +11,7 @@ d width, h heads.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from torch import nn
@@ -48,7 +49,7 @@ class Embedding(nn.Module):
         self.offset = offset  # token position of the first point (futures continue history)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        tokens = x.shape[-2] // self.patch
+        tokens = int(x.shape[-2]) // self.patch  # int: a constant when traced for export
         x = x.reshape(-1, tokens, self.patch * self.k)  # (B, L / patch, patch * k)
         return self.proj(x) + self.pos(tokens, self.offset)
 
@@ -56,6 +57,41 @@ class Embedding(nn.Module):
 def causal_mask(length: int) -> torch.Tensor:
     """Additive sequence mask (L, L): 0 where query i may see key j <= i, -inf above."""
     return torch.triu(torch.full((length, length), float("-inf")), diagonal=1)
+
+
+class _FusedAttention(torch.autograd.Function):
+    """Scaled dot-product attention that exports as ``com.microsoft::MultiHeadAttention``.
+
+    q (B, Lq, d), k and v (B, Lk, d), bias (1, h, Lq, Lk) additive or None -> (B, Lq, d).
+    Used only while tracing for ONNX (no backward). A masked node is written with the
+    bias as its 4th input; ``models.export.place_attention_bias`` moves it to the
+    ``attention_bias`` slot (input 5) after export.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
+                bias: torch.Tensor | None, heads: int, scale: float) -> torch.Tensor:
+        b, lq, d = q.shape
+        lk, dh = k.shape[1], d // heads
+        qh = q.reshape(b, lq, heads, dh).transpose(1, 2)  # (B, h, Lq, dh)
+        kh = k.reshape(b, lk, heads, dh).transpose(1, 2)  # (B, h, Lk, dh)
+        vh = v.reshape(b, lk, heads, dh).transpose(1, 2)  # (B, h, Lk, dh)
+        att = torch.matmul(qh, kh.transpose(-2, -1)) * scale  # (B, h, Lq, Lk)
+        if bias is not None:
+            att = att + bias
+        y = torch.matmul(torch.softmax(att, dim=-1), vh)  # (B, h, Lq, dh)
+        return y.transpose(1, 2).reshape(b, lq, d)
+
+    @staticmethod
+    def symbolic(g: Any, q: Any, k: Any, v: Any, bias: Any, heads: int, scale: float) -> Any:
+        from torch.onnx import symbolic_helper
+
+        none = bias is None or symbolic_helper._is_none(bias)
+        inputs = (q, k, v) if none else (q, k, v, bias)
+        out = g.op("com.microsoft::MultiHeadAttention", *inputs,
+                   num_heads_i=heads, scale_f=scale)
+        out.setType(q.type())  # (B, Lq, d), as the query
+        return out
 
 
 class Attention(nn.Module):
@@ -75,7 +111,11 @@ class Attention(nn.Module):
     def forward(
         self, x: torch.Tensor, mem: torch.Tensor, mask: torch.Tensor | None = None
     ) -> torch.Tensor:
-        lq, lk = x.shape[1], mem.shape[1]
+        lq, lk = int(x.shape[1]), int(mem.shape[1])  # constants in the graph (static shapes)
+        if mask is None and mem.shape[0] == 1:  # one memory for every query: one matmul
+            return self._shared(x, mem)
+        if torch.onnx.is_in_onnx_export() and x.shape[0] == mem.shape[0]:
+            return self._fused(x, mem, mask)
         q = self.q(x).reshape(-1, lq, self.h, self.dh).transpose(1, 2)  # (B, h, Lq, dh)
         k, v = self.kv(mem).chunk(2, dim=-1)  # (Bm, Lk, d) each, Bm in {1, B}
         k = k.reshape(-1, lk, self.h, self.dh).transpose(1, 2)  # (Bm, h, Lk, dh)
@@ -85,6 +125,38 @@ class Attention(nn.Module):
             att = att + mask  # (Lq, Lk) broadcast
         att = self.drop(torch.softmax(att, dim=-1))
         y = torch.matmul(att, v)  # (B, h, Lq, dh)
+        y = y.transpose(1, 2).reshape(-1, lq, self.d)  # (B, Lq, d)
+        return self.out(y)
+
+
+    def _fused(self, x: torch.Tensor, mem: torch.Tensor, mask: torch.Tensor | None
+               ) -> torch.Tensor:
+        """Export only: the attention core as one onnxruntime MultiHeadAttention node.
+
+        The same arithmetic as the general path (``_FusedAttention.forward`` is that
+        path); the fused kernel skips the head transposes, the mask add and a softmax
+        pass per layer (about 0.7 ms of 1.9 per decoder layer at n = 400).
+        """
+        k, v = self.kv(mem).chunk(2, dim=-1)  # (B, Lk, d) each
+        bias = None
+        if mask is not None:  # (Lq, Lk) -> (1, h, Lq, Lk): a constant in the graph
+            bias = mask.expand(1, self.h, mask.shape[0], mask.shape[1])
+        y = _FusedAttention.apply(self.q(x), k, v, bias, self.h, self.scale)  # (B, Lq, d)
+        return self.out(y)
+
+    def _shared(self, x: torch.Tensor, mem: torch.Tensor) -> torch.Tensor:
+        """Unmasked attention to a batch-1 memory, the B queries as one long sequence.
+
+        The same arithmetic as the general path; B * Lq query rows against Lk keys per
+        head is h large matmuls instead of B * h small ones (what the step graph runs).
+        """
+        lq, lk = int(x.shape[1]), int(mem.shape[1])
+        q = self.q(x).reshape(1, -1, self.h, self.dh).transpose(1, 2)  # (1, h, B*Lq, dh)
+        k, v = self.kv(mem).chunk(2, dim=-1)  # (1, Lk, d) each
+        k = k.reshape(1, lk, self.h, self.dh).permute(0, 2, 3, 1)  # (1, h, dh, Lk)
+        v = v.reshape(1, lk, self.h, self.dh).transpose(1, 2)  # (1, h, Lk, dh)
+        att = self.drop(torch.softmax(torch.matmul(q, k) * self.scale, dim=-1))  # (1,h,BLq,Lk)
+        y = torch.matmul(att, v)  # (1, h, B*Lq, dh)
         y = y.transpose(1, 2).reshape(-1, lq, self.d)  # (B, Lq, d)
         return self.out(y)
 
@@ -178,6 +250,17 @@ class Decoder(nn.Module):
         return self.norm(x)
 
 
+def _rows(linear: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+    """``linear`` over the last axis of (..., L, k) as one 2-D product: (..., L, out).
+
+    The same arithmetic as ``linear(x)``; a 2-D input exports as one Gemm with its bias
+    inside, where a 3-D one is a MatMul plus a separate broadcast Add (slow on the
+    head's (n, l_f, 3) output).
+    """
+    inner = [int(size) for size in x.shape[1:-1]]  # static in the graph (l_f), n stays -1
+    return linear(x.reshape(-1, x.shape[-1])).reshape(-1, *inner, linear.out_features)
+
+
 class PointHead(nn.Module):
     """Decoder tokens -> per-point outputs; each point also sees its own known inputs.
 
@@ -218,17 +301,17 @@ class PointHead(nn.Module):
     def forward(self, y: torch.Tensor, x: torch.Tensor, state: torch.Tensor | None = None
                 ) -> torch.Tensor:
         """``state`` (1 or n, d): the encoding of the latest token, starts the recurrence."""
-        k = y.shape[1]
+        k = int(y.shape[1])  # tokens; static in the graph, only n is dynamic
         tok = y[:, :, None, :] + self.offset  # (n, k, patch, d)
         tok = tok.reshape(-1, k * self.patch, self.d)  # (n, l_f, d)
-        h = nn.functional.gelu(tok + self.point(x))  # (n, l_f, d)
+        h = nn.functional.gelu(tok + _rows(self.point, x))  # (n, l_f, d)
         if self.gate:
             h = h * (self.tok_gate(tok) + self.point_gate(x))
         if self.rnn:
             h0 = None
             if state is not None:  # (1 or n, d) -> (n, w)
                 h0 = torch.tanh(self.init(state)).expand(h.shape[0], -1)
-            length = h.shape[1]
+            length = int(h.shape[1])
             hs = h.reshape(-1, length // self.stride, self.stride * self.d)  # (n, L/s, s d)
             if h0 is None:
                 r, _ = self.gru(hs)  # (n, L/s, w)
@@ -237,5 +320,5 @@ class PointHead(nn.Module):
                 r, _ = self.gru(hs, (h0, torch.zeros_like(h0)))
             else:
                 r, _ = self.gru(hs, h0[None].contiguous())
-            h = h + nn.functional.gelu(self.mix(r)).reshape(-1, length, self.d)  # (n, l_f, d)
-        return self.out(h)  # (n, l_f, m_r)
+            h = h + nn.functional.gelu(_rows(self.mix, r)).reshape(-1, length, self.d)
+        return _rows(self.out, h)  # (n, l_f, m_r)

@@ -98,3 +98,35 @@ def test_export_path_writes_summary_and_checkpoint(windows, tmp_path: Path) -> N
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["model_id"] == ckpt.model_id
     assert load_checkpoint(tmp_path / "out" / "model.pt").model_id == ckpt.model_id
+
+
+def test_attention_exports_as_fused_nodes_with_the_mask_as_attention_bias(exported) -> None:
+    """Self-attention is one MultiHeadAttention node per layer; the causal mask is input 5."""
+    _, d = exported["nvformer"]
+    proto = onnx.load(str(d / GRAPH_FILES["step"]))
+    assert any(o.domain == "com.microsoft" for o in proto.opset_import)
+    mha = [n for n in proto.graph.node if n.op_type == "MultiHeadAttention"]
+    masked = [n for n in mha if len(n.input) == 6]
+    assert masked and all(n.input[3] == "" and n.input[4] == "" and n.input[5] for n in masked)
+    assert all(len(n.input) in (3, 6) for n in mha)  # never a bias in the projection slot
+    # context graph: the Sample Former's unmasked self-attention, fused as well
+    ctx = onnx.load(str(d / GRAPH_FILES["context"]))
+    assert any(n.op_type == "MultiHeadAttention" for n in ctx.graph.node)
+
+
+def test_place_attention_bias_moves_only_four_input_nodes() -> None:
+    from onnx import helper
+
+    from models.export import place_attention_bias
+
+    ms = "com.microsoft"
+    nodes = [
+        helper.make_node("MultiHeadAttention", ["q", "k", "v", "m"], ["o1"], domain=ms),
+        helper.make_node("MultiHeadAttention", ["q", "k", "v"], ["o2"], domain=ms),
+        helper.make_node("Add", ["a", "b"], ["o3"]),
+    ]
+    model = helper.make_model(helper.make_graph(nodes, "g", [], []))
+    assert place_attention_bias(model) == 1
+    assert list(model.graph.node[0].input) == ["q", "k", "v", "", "", "m"]
+    assert list(model.graph.node[1].input) == ["q", "k", "v"]
+    assert list(model.graph.node[2].input) == ["a", "b"]

@@ -223,3 +223,28 @@ def test_shared_encoder_option_reuses_the_inference_encoder() -> None:
             model.inference.embed_latest(samples[:, 0])))
     torch.testing.assert_close(ctx, one, rtol=1e-4, atol=1e-5)
     assert model(samples, latest, futures).shape == (2, L_F, 3)
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_fused_attention_core_equals_the_general_path(masked: bool) -> None:
+    """What the exported MultiHeadAttention node stands for is the module's own math."""
+    from models.layers import Attention, _FusedAttention
+
+    torch.manual_seed(0)
+    att = Attention(16, 4, 0.0).eval()
+    x = torch.rand(5, 6, 16)
+    mask = causal_mask(6) if masked else None
+    with torch.no_grad():
+        general = att(x, x, mask)
+        k, v = att.kv(x).chunk(2, dim=-1)
+        bias = None if mask is None else mask.expand(1, 4, 6, 6)
+        fused = att.out(_FusedAttention.apply(att.q(x), k, v, bias, 4, att.scale))
+    torch.testing.assert_close(fused, general, rtol=1e-5, atol=1e-6)
+
+
+def test_row_linear_equals_the_linear() -> None:
+    from models.layers import _rows
+
+    lin = torch.nn.Linear(3, 8)
+    x = torch.rand(4, 60, 3)
+    torch.testing.assert_close(_rows(lin, x), lin(x))
