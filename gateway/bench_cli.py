@@ -21,6 +21,7 @@ from gateway.errors import ConfigError
 
 # name -> module owning it (modules absent from this checkout are skipped)
 BENCHMARKS: dict[str, str] = {
+    "machine": "gateway.bench_machine",  # first: the reference the timings depend on
     "decode": "gateway.bench_decode",
     "record": "replay.bench_record",
     "replay": "replay.bench_replay",
@@ -44,7 +45,9 @@ def _load(name: str) -> Any | None:
 
 
 def machine_name() -> str:
-    return f"{platform.machine()} {platform.processor() or ''} {platform.python_version()}".strip()
+    from gateway.bench_machine import cpu_model
+
+    return f"{cpu_model()}, {platform.machine()}, Python {platform.python_version()}"
 
 
 def register(sub: argparse._SubParsersAction) -> None:

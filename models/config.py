@@ -135,6 +135,8 @@ class TrainConfig:
     max_train_windows: int = 0  # 0 = all; >0 subsamples the training split (quick runs)
     time_limit_s: float = 0.0  # 0 = none; stop after the epoch that crosses it
     loss: str = "mse"  # paper: MSE on the normalised (T, S, f)
+    ema: float = 0.0  # 0 = off; else the per-step decay of an exponential moving average of
+    # the weights, which is what is validated and saved (0.998: about 6 epochs of memory)
     group: int = 8  # windows sharing a sample set per batch slot: Sample Former runs once
     # per distinct set in a batch (<= 32 sets x 8 windows at batch 256): cheaper steps
 

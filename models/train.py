@@ -188,6 +188,7 @@ def train(
         )
     lr = tcfg.lr if tcfg.lr is not None else tcfg.lr_by_kind[cfg.kind]
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=tcfg.weight_decay)
+    averaged = _averaged(model, tcfg.ema)  # what is validated and saved: model or its EMA
     per_rank = _shard(train_idx, d, None).size
     steps_per_epoch = max(1, math.ceil(per_rank / tcfg.batch_size))
     data_summary = ws.summary()
@@ -230,6 +231,8 @@ def train(
             if tcfg.grad_clip > 0:
                 nn.utils.clip_grad_norm_(net.parameters(), tcfg.grad_clip)
             opt.step()
+            if averaged is not model:
+                averaged.update_parameters(model)
             step += 1
             loss_sum += float(loss.detach()) * b_np.size
             seen += b_np.size
@@ -241,7 +244,7 @@ def train(
             t = torch.tensor([loss_sum, float(seen)], dtype=torch.float64)
             dist.all_reduce(t)
             train_loss = float(t[0] / max(1.0, float(t[1])))
-        val_loss = evaluate_loss(model, data, val_idx, 4 * tcfg.batch_size, d)
+        val_loss = evaluate_loss(averaged, data, val_idx, 4 * tcfg.batch_size, d)
         elapsed = time.monotonic() - t0
         if tcfg.time_limit_s:  # re-fit as epochs slow down (shared machines): only shrinks
             schedule = _fit_schedule(tcfg, elapsed, d, epoch + 1, schedule)
@@ -259,7 +262,7 @@ def train(
                      " *" if improved else "")
             summary = _train_summary(tcfg, history, best, elapsed, d, threads, "running",
                                      schedule)
-            ckpt = Checkpoint(cfg, model.state_dict(), norm, data_summary, summary)
+            ckpt = Checkpoint(cfg, _weights(averaged), norm, data_summary, summary)
             save_checkpoint(ckpt, out_dir / "last.pt")
             if improved:
                 save_checkpoint(ckpt, out_dir / "model.pt")
@@ -284,6 +287,31 @@ def train(
                        indent=2) + "\n"
         )
     return summary
+
+
+def _averaged(model: nn.Module, decay: float) -> nn.Module:
+    """``model`` itself (decay 0) or an exponential moving average of its weights.
+
+    The average's decay ramps up as min(decay, (1 + t) / (10 + t)) over the steps t, so
+    the first epochs are not dominated by the random initial weights.
+    """
+    if decay <= 0:
+        return model
+    if not decay < 1:
+        raise ConfigError(f"ema decay must be in [0, 1), got {decay}")
+    from torch.optim.swa_utils import AveragedModel
+
+    def ema(avg: torch.Tensor, new: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+        beta = min(decay, (1.0 + float(n)) / (10.0 + float(n)))
+        return avg * beta + new * (1.0 - beta)
+
+    return AveragedModel(model, avg_fn=ema, use_buffers=True)
+
+
+def _weights(averaged: nn.Module) -> dict[str, torch.Tensor]:
+    """The state dict of the model (an AveragedModel's inner module: same keys)."""
+    inner = getattr(averaged, "module", None)
+    return (inner if isinstance(inner, nn.Module) else averaged).state_dict()
 
 
 def _fit_schedule(tcfg: TrainConfig, elapsed: float, d: Dist, done: int = 1,
@@ -371,7 +399,7 @@ def run(args: argparse.Namespace) -> int:
             epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
             warmup_epochs=args.warmup_epochs, patience=args.patience, seed=args.seed,
             threads=args.threads, max_train_windows=args.max_train_windows,
-            time_limit_s=args.time_limit,
+            time_limit_s=args.time_limit, ema=args.ema,
         )
         cfg = config_for(args.model, **parse_overrides(args.set, args.model))
         summary = train(args.model, ws, args.out, tcfg, cfg,

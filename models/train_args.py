@@ -25,6 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=t.threads, help="0 = cores / processes")
     p.add_argument("--max-train-windows", type=int, default=0)
     p.add_argument("--time-limit", type=float, default=0.0, help="seconds, 0 = none")
+    p.add_argument("--ema", type=float, default=t.ema,
+                   help="weight moving-average decay per step (0 = off, e.g. 0.998)")
     p.add_argument("--stride", type=int, default=DatasetConfig().stride,
                    help="points between window starts")
     p.add_argument("--holdout-truck", default="auto",

@@ -41,3 +41,17 @@ def test_readme_without_markers_is_a_clear_error(tmp_path):
 
 def test_markdown_table_names_the_machine():
     assert markdown_table({}).startswith("Machine: ")
+
+
+def test_machine_reference_names_the_cpu_and_measures_both_workloads(tmp_path):
+    import argparse
+
+    from gateway.bench_machine import cpu_model, run
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: Example  CPU @ 2.00GHz\nflags\t: avx\n")
+    assert cpu_model(info) == "Example CPU @ 2.00GHz"
+    assert cpu_model(tmp_path / "absent")  # falls back to platform, never empty
+    figures = run(argparse.Namespace(repeats=2))
+    assert figures["matmul_gflops"] > 0.1 and figures["copy_gb_per_s"] > 0.01
+    assert figures["cpus"] >= 1

@@ -11,12 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from gateway.errors import ConfigError, InputFormatError, ModelError
 from models.checkpoint import load_checkpoint
 from models.config import TrainConfig
 from models.evaluate import evaluate, format_table
-from models.train import grouped_order, lr_at, parse_overrides, train
+from models.train import Dist, grouped_order, lr_at, parse_overrides, train
 from tests.model_fixtures import (  # noqa: F401
     quick_train_config,
     tiny_config,
@@ -176,3 +177,41 @@ def test_parse_bool_override() -> None:
     assert parse_overrides(["point_gate=false"], "nvformer") == {"point_gate": False}
     with pytest.raises(ConfigError):
         parse_overrides(["point_gate=maybe"], "nvformer")
+
+
+def test_weight_average_follows_the_ramped_decay() -> None:
+    from models.train import _averaged, _weights
+
+    net = torch.nn.Linear(2, 1)
+    assert _averaged(net, 0.0) is net
+    avg = _averaged(net, 0.9)
+    with torch.no_grad():
+        net.weight.fill_(1.0)
+    start = avg.module.weight.detach().clone()  # a copy of the weights when created
+    with torch.no_grad():
+        net.weight.fill_(1.0)
+    avg.update_parameters(net)  # first update copies the weights
+    assert torch.equal(_weights(avg)["weight"], torch.ones(1, 2))
+    with torch.no_grad():
+        net.weight.fill_(3.0)
+    avg.update_parameters(net)  # n = 1: beta = min(0.9, 2 / 11)
+    beta = 2.0 / 11.0
+    expected = beta * 1.0 + (1 - beta) * 3.0
+    torch.testing.assert_close(_weights(avg)["weight"], torch.full((1, 2), expected))
+    assert set(_weights(avg)) == set(net.state_dict())
+    assert start.shape == (1, 2)
+    with pytest.raises(ConfigError, match="ema decay"):
+        _averaged(net, 1.0)
+
+
+def test_weight_average_checkpoint_is_what_was_validated(windows, tmp_path) -> None:  # noqa: F811
+    """The saved best checkpoint is the average: its validation loss is the best one."""
+    from models.train import TensorWindows, evaluate_loss
+
+    s = train("transformer", windows, tmp_path / "t", quick_train_config(epochs=3, ema=0.9),
+              tiny_config("transformer"), progress=False)
+    assert s["train_config"]["ema"] == 0.9
+    ckpt = load_checkpoint(tmp_path / "t" / "model.pt")
+    data = TensorWindows(windows, ckpt.norm, torch.device("cpu"))
+    loss = evaluate_loss(ckpt.build(), data, windows.indices("val"), 256, Dist())
+    assert loss == pytest.approx(s["best_val_loss"], rel=1e-5)
