@@ -2,8 +2,10 @@
 
 Written out (rather than ``nn.TransformerEncoderLayer``) for two reasons: cross-attention
 must broadcast one memory over n candidate queries (memory batch 1, queries batch n)
-without tiling it, and the exported ONNX graph must stay plain (MatMul, Softmax, Add)
-with a dynamic candidate axis. Pre-norm layers (LayerNorm before each block) train
+without tiling it, and the exported ONNX graph must have a dynamic candidate axis and
+the kernels onnxruntime runs fastest (attention with equal batches as one
+``com.microsoft::MultiHeadAttention`` node, the shared cross-attention as h large
+matmuls, the point head's linears as 2-D Gemms). Pre-norm layers (LayerNorm before each block) train
 stably at the higher learning rates a CPU budget needs. Shapes: B batch, L length,
 d width, h heads.
 """
@@ -127,7 +129,6 @@ class Attention(nn.Module):
         y = torch.matmul(att, v)  # (B, h, Lq, dh)
         y = y.transpose(1, 2).reshape(-1, lq, self.d)  # (B, Lq, d)
         return self.out(y)
-
 
     def _fused(self, x: torch.Tensor, mem: torch.Tensor, mask: torch.Tensor | None
                ) -> torch.Tensor:
