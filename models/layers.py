@@ -5,9 +5,9 @@ must broadcast one memory over n candidate queries (memory batch 1, queries batc
 without tiling it, and the exported ONNX graph must have a dynamic candidate axis and
 the kernels onnxruntime runs fastest (attention with equal batches as one
 ``com.microsoft::MultiHeadAttention`` node, the shared cross-attention as h large
-matmuls, the point head's linears as 2-D Gemms). Pre-norm layers (LayerNorm before each block) train
-stably at the higher learning rates a CPU budget needs. Shapes: B batch, L length,
-d width, h heads.
+matmuls, the point head's linears as 2-D Gemms). Pre-norm layers (LayerNorm before
+each block) train stably at the higher learning rates a CPU budget needs. Shapes:
+B batch, L length, d width, h heads.
 """
 
 from __future__ import annotations

@@ -309,9 +309,11 @@ def _averaged(model: nn.Module, decay: float) -> nn.Module:
 
 
 def _weights(averaged: nn.Module) -> dict[str, torch.Tensor]:
-    """The state dict of the model (an AveragedModel's inner module: same keys)."""
-    inner = getattr(averaged, "module", None)
-    return (inner if isinstance(inner, nn.Module) else averaged).state_dict()
+    """The model's state dict (of an AveragedModel: its inner module's, the same keys)."""
+    from torch.optim.swa_utils import AveragedModel
+
+    inner = averaged.module if isinstance(averaged, AveragedModel) else averaged
+    return inner.state_dict()
 
 
 def _fit_schedule(tcfg: TrainConfig, elapsed: float, d: Dist, done: int = 1,

@@ -187,19 +187,15 @@ def test_weight_average_follows_the_ramped_decay() -> None:
     avg = _averaged(net, 0.9)
     with torch.no_grad():
         net.weight.fill_(1.0)
-    start = avg.module.weight.detach().clone()  # a copy of the weights when created
-    with torch.no_grad():
-        net.weight.fill_(1.0)
-    avg.update_parameters(net)  # first update copies the weights
+    avg.update_parameters(net)  # the first update copies the weights
     assert torch.equal(_weights(avg)["weight"], torch.ones(1, 2))
     with torch.no_grad():
         net.weight.fill_(3.0)
-    avg.update_parameters(net)  # n = 1: beta = min(0.9, 2 / 11)
+    avg.update_parameters(net)  # one average so far: beta = min(0.9, 2 / 11)
     beta = 2.0 / 11.0
-    expected = beta * 1.0 + (1 - beta) * 3.0
-    torch.testing.assert_close(_weights(avg)["weight"], torch.full((1, 2), expected))
+    torch.testing.assert_close(_weights(avg)["weight"],
+                               torch.full((1, 2), beta * 1.0 + (1 - beta) * 3.0))
     assert set(_weights(avg)) == set(net.state_dict())
-    assert start.shape == (1, 2)
     with pytest.raises(ConfigError, match="ema decay"):
         _averaged(net, 1.0)
 
