@@ -16,12 +16,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_train)
 
     p = sub.add_parser("evaluate", help="Table I: MAE/MSE of the three models (physical units)")
-    p.add_argument("--models", type=Path, default=None,
-                   help="directory with nvformer/, lstm/, transformer/ (default: shipped)")
+    p.add_argument("--models", type=Path, nargs="+", default=None, metavar="DIR",
+                   help="directory with nvformer/, lstm/, transformer/ (default: shipped); "
+                        "several (e.g. one per seed): each table, then mean and median")
     p.add_argument("--data", type=Path, required=True,
                    help="the training data (fleet dir, logs dir or window cache)")
-    p.add_argument("--json", action="store_true", help="last line: JSON (test split)")
+    p.add_argument("--json", action="store_true",
+                   help="last line: JSON (test split; the mean of several runs)")
     p.add_argument("--stride", type=int, default=None, help="window stride (default: as trained)")
+    p.add_argument("--ablate-context", action="store_true",
+                   help="also NVFormer with its context zeroed (what the Sample Former adds)")
     p.set_defaults(func=_evaluate)
 
     p = sub.add_parser("export", help="export a checkpoint to ONNX (context/step graphs)")

@@ -8,6 +8,13 @@ a checkpoint whose data digest differs from the rebuilt set is refused (another 
 ``--json``: the last line is ``{"nvformer": {...}, "lstm": {...}, "transformer": {...}}``
 for the test split, keys ``torque_mae, torque_mse, speed_mae, speed_mse, fuel_mae,
 fuel_mse``.
+
+Several ``--models`` directories (e.g. one training seed each, every one with all three
+kinds, trained on the same data): each run's table, then the mean and the median over
+the runs per figure; ``--json`` then carries the mean. Every table ends with how many of
+its six figures NVFormer is better on than both baselines: with a dozen training trips
+the seed moves the figures by more than the models differ (docs/MODEL.md), so one run
+cannot settle the comparison.
 """
 
 from __future__ import annotations
@@ -32,19 +39,27 @@ FIGURES = ("torque_mae", "torque_mse", "speed_mae", "speed_mse", "fuel_mae", "fu
 
 
 @torch.no_grad()
-def predict_windows(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: int = 512
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """(prediction, truth), both (len(idx), l_f, 3) T, S, f in physical units."""
+def predict_windows(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: int = 512,
+                    zero_context: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(prediction, truth), both (len(idx), l_f, 3) T, S, f in physical units.
+
+    ``zero_context``: NVFormer with its Sample Former output replaced by zeros (what it
+    learnt for the sets whose context was dropped in training): the context ablation.
+    """
     model = ckpt.build().eval()
     norm = ckpt.norm
     preds, truth = [], []
     for k in range(0, idx.size, batch):
         samples, latest, future = ws.gather(idx[k : k + batch])
-        out = model(
+        args = (
             torch.from_numpy(norm.normalize(samples)),
             torch.from_numpy(norm.normalize(latest)),
             torch.from_numpy(norm.normalize(future[..., :3], np.array([0, 1, 2]))),
-        ).numpy()
+        )
+        if zero_context:
+            out = model.step(torch.zeros_like(model.context(args[0])), *args[1:]).numpy()
+        else:
+            out = model(*args).numpy()
         preds.append(norm.denormalize(out, PRED_IDX))
         truth.append(future[..., 3:].astype(np.float64))
     if not preds:
@@ -72,11 +87,22 @@ def _dataset_config(ckpt: Checkpoint) -> DatasetConfig:
     return DatasetConfig(**cfg)
 
 
-def evaluate(models_dir: Path, data: Path, stride: int | None = None
-             ) -> dict[str, dict[str, dict[str, float]]]:
-    """{split: {kind: figures}} for split in (test, holdout)."""
-    results: dict[str, dict[str, dict[str, float]]] = {"test": {}, "holdout": {}}
-    cache: dict[str, WindowSet] = {}
+Results = dict[str, dict[str, dict[str, float]]]  # {split: {kind: {figure: value}}}
+
+
+NO_CONTEXT = "nvformer, no context"  # the ablation row (``evaluate(ablate_context=True)``)
+
+
+def evaluate(models_dir: Path, data: Path, stride: int | None = None,
+             cache: dict[str, WindowSet] | None = None, ablate_context: bool = False
+             ) -> Results:
+    """{split: {kind: figures}} for split in (test, holdout).
+
+    ``cache``: window sets by data set config, shared across calls (several runs).
+    ``ablate_context``: also NVFormer with its context zeroed, as row ``NO_CONTEXT``.
+    """
+    results: Results = {"test": {}, "holdout": {}}
+    cache = {} if cache is None else cache
     for kind in MODEL_KINDS:
         path = models_dir / kind / "model.pt"
         if not path.is_file():
@@ -98,27 +124,56 @@ def evaluate(models_dir: Path, data: Path, stride: int | None = None
             idx = ws.indices(split)
             if idx.size:
                 results[split][kind] = figures(*predict_windows(ckpt, ws, idx))
+                if ablate_context and kind == "nvformer":
+                    results[split][NO_CONTEXT] = figures(
+                        *predict_windows(ckpt, ws, idx, zero_context=True))
     return results
 
 
-def format_table(results: dict[str, dict[str, dict[str, float]]]) -> str:
+def aggregate(runs: list[Results], how: str) -> Results:
+    """Per split, kind and figure the mean or the median over runs that have it."""
+    reduce = {"mean": np.mean, "median": np.median}[how]
+    out: Results = {}
+    for split in ("test", "holdout"):
+        out[split] = {}
+        for kind in (*MODEL_KINDS, NO_CONTEXT):
+            rows = [r[split][kind] for r in runs if kind in r.get(split, {})]
+            if rows:
+                out[split][kind] = {f: float(reduce([row[f] for row in rows])) for f in FIGURES}
+    return out
+
+
+def nvformer_wins(rows: dict[str, dict[str, float]]) -> int | None:
+    """How many of the six figures NVFormer is lower on than every baseline in ``rows``."""
+    others = [rows[k] for k in ("lstm", "transformer") if k in rows]
+    if "nvformer" not in rows or not others:
+        return None
+    nv = rows["nvformer"]
+    return sum(all(nv[f] < o[f] for o in others) for f in FIGURES)
+
+
+def format_table(results: Results, title: str = "") -> str:
     lines = []
-    head = (f"{'model':<12} {'T MAE [%]':>10} {'T MSE':>9} {'S MAE [rpm]':>12} "
+    head = (f"{'model':<20} {'T MAE [%]':>10} {'T MSE':>9} {'S MAE [rpm]':>12} "
             f"{'S MSE x1e4':>11} {'f MAE x1e-3':>12} {'f MSE x1e-7':>12}")
     for split, rows in results.items():
         if not rows:
             continue
-        lines.append(f"Table I ({'test split' if split == 'test' else 'held-out truck'})")
+        where = "test split" if split == "test" else "held-out truck"
+        lines.append(f"Table I ({where}{', ' + title if title else ''})")
         lines.append(head)
-        for kind in ("lstm", "transformer", "nvformer"):
+        for kind in ("lstm", "transformer", "nvformer", NO_CONTEXT):
             if kind not in rows:
                 continue
             r = rows[kind]
             lines.append(
-                f"{kind:<12} {r['torque_mae']:>10.3f} {r['torque_mse']:>9.2f} "
+                f"{kind:<20} {r['torque_mae']:>10.3f} {r['torque_mse']:>9.2f} "
                 f"{r['speed_mae']:>12.2f} {r['speed_mse'] / 1e4:>11.3f} "
                 f"{r['fuel_mae'] * 1e3:>12.3f} {r['fuel_mse'] * 1e7:>12.3f}"
             )
+        wins = nvformer_wins(rows)
+        if wins is not None:
+            lines.append(f"nvformer better than both baselines on {wins} of 6 figures")
         lines.append("")
     return "\n".join(lines)
 
@@ -126,9 +181,18 @@ def format_table(results: dict[str, dict[str, dict[str, float]]]) -> str:
 def run(args: argparse.Namespace) -> int:
     from gateway.predict import default_model_dir
 
-    models_dir = args.models or default_model_dir().parent
-    results = evaluate(models_dir, args.data, args.stride)
-    print(format_table(results))
+    dirs = args.models or [default_model_dir().parent]
+    cache: dict[str, WindowSet] = {}
+    runs = [evaluate(d, args.data, args.stride, cache, args.ablate_context) for d in dirs]
+    results = runs[0]
+    if len(runs) == 1:
+        print(format_table(results))
+    else:
+        for d, r in zip(dirs, runs, strict=True):
+            print(format_table(r, str(d)))
+        results = aggregate(runs, "mean")
+        print(format_table(results, f"mean of {len(runs)} runs"))
+        print(format_table(aggregate(runs, "median"), f"median of {len(runs)} runs"))
     if args.json:
         out: dict[str, Any] = {k: results["test"][k] for k in MODEL_KINDS if k in results["test"]}
         print(json.dumps(out))

@@ -251,15 +251,14 @@ class Decoder(nn.Module):
         return self.norm(x)
 
 
-def _rows(linear: nn.Linear, x: torch.Tensor) -> torch.Tensor:
-    """``linear`` over the last axis of (..., L, k) as one 2-D product: (..., L, out).
+def _seq_rows(linear: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+    """``linear`` over the last axis of a sequence-first (L, n, k): (L, n, out).
 
     The same arithmetic as ``linear(x)``; a 2-D input exports as one Gemm with its bias
     inside, where a 3-D one is a MatMul plus a separate broadcast Add (slow on the
-    head's (n, l_f, 3) output).
+    head's largest tensors). L is static in the graph, n stays dynamic.
     """
-    inner = [int(size) for size in x.shape[1:-1]]  # static in the graph (l_f), n stays -1
-    return linear(x.reshape(-1, x.shape[-1])).reshape(-1, *inner, linear.out_features)
+    return linear(x.reshape(-1, x.shape[-1])).reshape(int(x.shape[0]), -1, linear.out_features)
 
 
 class PointHead(nn.Module):
@@ -294,32 +293,45 @@ class PointHead(nn.Module):
             self.stride, self.lstm = rnn_stride, rnn_cell == "lstm"  # points per step
             d_in = rnn_stride * d_model
             cell = {"gru": nn.GRU, "lstm": nn.LSTM}[rnn_cell]
-            self.gru = cell(d_in, w, 1, batch_first=True)  # GRU or LSTM (name kept: checkpoints)
+            self.gru = cell(d_in, w, 1)  # GRU or LSTM (name kept: checkpoints), (L, n, .)
             self.init = nn.Linear(d_model, w)  # latest encoding -> initial state
             self.mix = nn.Linear(w, d_in)
         self.out = nn.Linear(d_model, m_r)
 
     def forward(self, y: torch.Tensor, x: torch.Tensor, state: torch.Tensor | None = None
                 ) -> torch.Tensor:
-        """``state`` (1 or n, d): the encoding of the latest token, starts the recurrence."""
+        """``state`` (1 or n, d): the encoding of the latest token, starts the recurrence.
+
+        Computed sequence-first, (l_f, n, d): the recurrence's native layout, so neither
+        its (n, l_f, d) input nor its output is transposed (two full passes over the
+        head's largest tensors); only the small token outputs (n, k, d), the known inputs
+        (n, l_f, m_f) and the result (l_f, n, m_r) change layout. Same arithmetic.
+        """
         k = int(y.shape[1])  # tokens; static in the graph, only n is dynamic
-        tok = y[:, :, None, :] + self.offset  # (n, k, patch, d)
-        tok = tok.reshape(-1, k * self.patch, self.d)  # (n, l_f, d)
-        h = nn.functional.gelu(tok + _rows(self.point, x))  # (n, l_f, d)
+        length = k * self.patch
+        tok = y.transpose(0, 1)[:, None] + self.offset[None, :, None, :]  # (k, patch, n, d)
+        tok = tok.reshape(length, -1, self.d)  # (l_f, n, d)
+        xs = x.transpose(0, 1)  # (l_f, n, m_f)
+        h = nn.functional.gelu(tok + _seq_rows(self.point, xs))  # (l_f, n, d)
         if self.gate:
-            h = h * (self.tok_gate(tok) + self.point_gate(x))
+            h = h * (self.tok_gate(tok) + self.point_gate(xs))
         if self.rnn:
-            h0 = None
-            if state is not None:  # (1 or n, d) -> (n, w)
-                h0 = torch.tanh(self.init(state)).expand(h.shape[0], -1)
-            length = int(h.shape[1])
-            hs = h.reshape(-1, length // self.stride, self.stride * self.d)  # (n, L/s, s d)
-            if h0 is None:
-                r, _ = self.gru(hs)  # (n, L/s, w)
-            elif self.lstm:  # hidden state from the latest encoding, cell state zero
-                h0 = h0[None].contiguous()
-                r, _ = self.gru(hs, (h0, torch.zeros_like(h0)))
-            else:
-                r, _ = self.gru(hs, h0[None].contiguous())
-            h = h + nn.functional.gelu(_rows(self.mix, r)).reshape(-1, length, self.d)
-        return _rows(self.out, h)  # (n, l_f, m_r)
+            h = h + self._recurrence(h, state)
+        return _seq_rows(self.out, h).transpose(0, 1)  # (n, l_f, m_r)
+
+    def _recurrence(self, h: torch.Tensor, state: torch.Tensor | None) -> torch.Tensor:
+        """(l_f, n, d) point features -> (l_f, n, d) the recurrence's contribution."""
+        length, s = int(h.shape[0]), self.stride
+        hs = h  # (L/s, n, s d): s consecutive points per step
+        if s > 1:
+            hs = h.reshape(length // s, s, -1, self.d).permute(0, 2, 1, 3)
+            hs = hs.reshape(length // s, -1, s * self.d)
+        if state is None:
+            r, _ = self.gru(hs)  # (L/s, n, w)
+        else:  # (1 or n, d) -> (1, n, w): hidden state from the latest encoding
+            h0 = torch.tanh(self.init(state)).expand(h.shape[1], -1)[None].contiguous()
+            r, _ = self.gru(hs, (h0, torch.zeros_like(h0)) if self.lstm else h0)
+        r = nn.functional.gelu(_seq_rows(self.mix, r))  # (L/s, n, s d)
+        if s > 1:
+            r = r.reshape(length // s, -1, s, self.d).permute(0, 2, 1, 3)
+        return r.reshape(length, -1, self.d)

@@ -69,6 +69,7 @@ class TripSpec:
     driver_id: int
     seed: int
     distance_m: float
+    start_m: float = 0.0  # where on the (possibly reversed) route the trip starts
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,8 +98,16 @@ class FleetSpec:
 
 
 # ------------------------------------------------------------------------------- specs
-def paper_fleet(seed: int = 0) -> FleetSpec:
-    """4 trucks, 4 routes of 680-850 km, 26 trips, > 20,000 km, loads 18.5-36 t."""
+def paper_fleet(seed: int = 0, split: int = 1) -> FleetSpec:
+    """4 trucks, 4 routes of 680-850 km, 26 trips, > 20,000 km, loads 18.5-36 t.
+
+    ``split`` N > 1: the same kilometres as 26 N trips of 1/N of a route each (trip k
+    drives leg ``(k // 8) % N`` of its route, forwards or reversed), each with its own
+    truck, load and driver: N times as many distinct trips (what a model that reads a
+    trip's own past learns from) for the same data volume and training time.
+    """
+    if split < 1:
+        raise ConfigError(f"fleet split must be >= 1, got {split}")
     rng = random.Random(seed)
     km = 1000.0
     routes = (
@@ -143,8 +152,9 @@ def paper_fleet(seed: int = 0) -> FleetSpec:
     )
     driver_seeds = tuple(seed * 1000 + 500 + k for k in range(8))
     trips = []
-    for k in range(26):
+    for k in range(26 * split):
         route = routes[k % 4]
+        leg_m = route.length_m / split
         mass = 18_500.0 + 17_500.0 * rng.betavariate(1.3, 1.0)
         trips.append(
             TripSpec(
@@ -155,11 +165,12 @@ def paper_fleet(seed: int = 0) -> FleetSpec:
                 gross_mass_kg=round(mass, -1),
                 driver_id=rng.randrange(len(driver_seeds)),
                 seed=seed * 10_000 + 7_000 + k,
-                distance_m=route.length_m,
+                distance_m=leg_m,
+                start_m=(k // 8) % split * leg_m,
             )
         )
     spec = FleetSpec(
-        "paper",
+        "paper" if split == 1 else f"paper-x{split}",
         seed,
         tuple(seed * 10 + k for k in range(4)),
         3.0,
@@ -223,7 +234,10 @@ def reverse_road(road: RoadProfile) -> RoadProfile:
 
 def trip_road(spec: FleetSpec, trip: TripSpec) -> RoadProfile:
     road = build_route(spec.route(trip.route))
-    return reverse_road(road) if trip.reverse else road
+    road = reverse_road(road) if trip.reverse else road
+    if trip.start_m > 0:  # a leg of the route (split fleets)
+        road = road.section(trip.start_m, road.length, f"{road.name}@{trip.start_m / 1000:.0f}km")
+    return road
 
 
 # ------------------------------------------------------------------------------- running

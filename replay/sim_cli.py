@@ -120,6 +120,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     f.add_argument("--tiny", action="store_true", help="3 short trips (tests, CI)")
     f.add_argument("--seed", type=int, default=0, help="fleet seed (routes, loads, drivers)")
+    f.add_argument("--split", type=int, default=1,
+                   help="N: the same km as 26 N trips of 1/N route each (more distinct trips)")
     f.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     f.add_argument(
         "--mcap",
@@ -397,7 +399,7 @@ def _run_realtime(
 def run_fleet(args: argparse.Namespace) -> int:
     from replay.fleet import DEFAULT_DATA_DIR, generate, paper_fleet, tiny_fleet
 
-    spec = tiny_fleet(args.seed) if args.tiny else paper_fleet(args.seed)
+    spec = tiny_fleet(args.seed) if args.tiny else paper_fleet(args.seed, args.split)
     out = args.out or (DEFAULT_DATA_DIR.with_name("fleet-tiny") if args.tiny else DEFAULT_DATA_DIR)
     trips = None
     if args.trips:
@@ -411,6 +413,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                 print(
                     f"trip {tr.trip_id:2d}: truck {tr.truck_id} {tr.route}"
                     f"{' (reverse)' if tr.reverse else ''} {tr.distance_m / 1000:.0f} km "
+                    f"{f'from {tr.start_m / 1000:.0f} km ' if tr.start_m else ''}"
                     f"{tr.gross_mass_kg / 1000:.1f} t driver {tr.driver_id}"
                 )
         print(f"total {spec.total_distance_m / 1000:.0f} km in {len(spec.trips)} trips")

@@ -10,6 +10,7 @@ import pytest
 
 from gateway.accumulate import accumulate_arrays
 from gateway.decode import FrameDecoder
+from gateway.errors import ConfigError
 from replay.fleet import (
     accumulator_rows,
     build_route,
@@ -20,6 +21,7 @@ from replay.fleet import (
     reverse_road,
     road_slope_fn,
     tiny_fleet,
+    trip_road,
 )
 from replay.replay import replay_frames
 
@@ -152,3 +154,28 @@ def test_batch_accumulator_builds_primitives(tiny: Path) -> None:
     assert valid.mean() > 0.9
     f_total = float(m[valid, 5].sum())
     assert f_total == pytest.approx(entry["fuel_l"], rel=0.1)
+
+
+def test_split_fleet_same_km_more_trips() -> None:
+    """--split 2: twice the trips, each half a route, every leg and direction driven."""
+    base, split = paper_fleet(0), paper_fleet(0, split=2)
+    assert split.name == "paper-x2" and len(split.trips) == 52
+    assert split.total_distance_m == pytest.approx(
+        sum(r.length_m for r in base.routes) * 13 / 2)
+    assert split.total_distance_m > 20_000_000
+    legs = {(t.route, t.reverse, t.start_m) for t in split.trips}
+    assert len(legs) == 16  # 4 routes x 2 directions x 2 legs
+    assert all(t.distance_m == split.route(t.route).length_m / 2 for t in split.trips)
+    assert paper_fleet(0, split=1) == base  # split 1 is the paper fleet, unchanged
+    with pytest.raises(ConfigError):
+        paper_fleet(0, split=0)
+
+
+def test_trip_leg_road_starts_mid_route() -> None:
+    spec = paper_fleet(0, split=2)
+    trip = next(t for t in spec.trips if t.start_m > 0 and t.reverse)
+    full = reverse_road(build_route(spec.route(trip.route)))
+    leg = trip_road(spec, trip)
+    assert leg.length == pytest.approx(full.length - trip.start_m)
+    for s in (0.0, 1234.0, 100_000.0):
+        assert leg.altitude_at(s) == pytest.approx(full.altitude_at(trip.start_m + s))

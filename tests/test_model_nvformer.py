@@ -243,8 +243,34 @@ def test_fused_attention_core_equals_the_general_path(masked: bool) -> None:
 
 
 def test_row_linear_equals_the_linear() -> None:
-    from models.layers import _rows
+    from models.layers import _seq_rows
 
     lin = torch.nn.Linear(3, 8)
-    x = torch.rand(4, 60, 3)
-    torch.testing.assert_close(_rows(lin, x), lin(x))
+    x = torch.rand(60, 4, 3)
+    torch.testing.assert_close(_seq_rows(lin, x), lin(x))
+
+
+def _batch_first_head(head, y, x, state):  # the head as written batch-first (reference)
+    gelu = torch.nn.functional.gelu
+    n, k, d = y.shape
+    tok = (y[:, :, None, :] + head.offset).reshape(n, k * head.patch, d)
+    h = gelu(tok + head.point(x))
+    length, s = h.shape[1], head.stride
+    hs = h.reshape(n, length // s, s * d).transpose(0, 1)  # (L/s, n, s d)
+    h0 = torch.tanh(head.init(state)).expand(n, -1)[None].contiguous()
+    r, _ = head.gru(hs, (h0, torch.zeros_like(h0)) if head.lstm else h0)
+    r = gelu(head.mix(r.transpose(0, 1))).reshape(n, length, d)
+    return head.out(h + r)
+
+
+@pytest.mark.parametrize("cell,stride", [("lstm", 1), ("gru", 1), ("lstm", 2), ("gru", 5)])
+def test_sequence_first_head_equals_batch_first(cell: str, stride: int) -> None:
+    """The head runs (l_f, n, d) inside; the arithmetic is the batch-first one."""
+    from models.layers import PointHead
+
+    torch.manual_seed(0)
+    head = PointHead(16, 3, 3, 10, rnn=True, rnn_stride=stride, rnn_cell=cell).eval()
+    y, x, state = torch.rand(7, 6, 16), torch.rand(7, 60, 3), torch.rand(1, 16)
+    with torch.no_grad():
+        torch.testing.assert_close(head(y, x, state), _batch_first_head(head, y, x, state),
+                                   rtol=1e-5, atol=1e-6)

@@ -103,6 +103,66 @@ def test_cli_evaluate_json(trained, window_file) -> None:  # noqa: F811
                                      "fuel_mae", "fuel_mse"}
 
 
+def test_cli_evaluate_several_runs_mean_and_median(trained, window_file, tmp_path) -> None:  # noqa: F811
+    """Two --models dirs: each table, then mean and median; the JSON is the mean."""
+    import contextlib
+    import io
+    import shutil
+
+    from gateway.cli import main
+
+    root, _ = trained
+    second = tmp_path / "run2"
+    shutil.copytree(root, second)
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["evaluate", "--models", str(root), str(second), "--data", str(window_file),
+                   "--json"])
+    assert rc == 0
+    text = buf.getvalue()
+    assert "mean of 2 runs" in text and "median of 2 runs" in text
+    assert text.count("better than both baselines on") == 8  # 2 runs + mean + median, x2
+    single = evaluate(root, window_file)["test"]
+    last = json.loads(text.strip().splitlines()[-1])
+    for kind, figs in single.items():  # identical copies: the mean is the run
+        assert last[kind] == pytest.approx(figs)
+
+
+def test_context_ablation_row(trained, window_file) -> None:  # noqa: F811
+    """--ablate-context: NVFormer with zeroed context is its own row, not a baseline."""
+    from models.evaluate import NO_CONTEXT, nvformer_wins
+
+    root, _ = trained
+    res = evaluate(root, window_file, ablate_context=True)
+    for split in ("test", "holdout"):
+        plain, zeroed = res[split]["nvformer"], res[split][NO_CONTEXT]
+        assert plain != zeroed  # the context changes the predictions
+        assert all(np.isfinite(v) for v in zeroed.values())
+        rows = {k: v for k, v in res[split].items() if k != NO_CONTEXT}
+        assert nvformer_wins(res[split]) == nvformer_wins(rows)
+    assert NO_CONTEXT in format_table(res)
+
+
+def test_aggregate_and_wins() -> None:
+    from models.evaluate import FIGURES, aggregate, nvformer_wins
+
+    def run(nv: float, tr: float, ls: float) -> dict:
+        rows = {k: dict.fromkeys(FIGURES, v) for k, v in
+                (("nvformer", nv), ("transformer", tr), ("lstm", ls))}
+        return {"test": rows, "holdout": rows}
+
+    runs = [run(1.0, 2.0, 3.0), run(4.0, 2.0, 3.0), run(1.0, 5.0, 3.0)]
+    mean, median = aggregate(runs, "mean"), aggregate(runs, "median")
+    assert mean["test"]["nvformer"]["torque_mae"] == pytest.approx(2.0)
+    assert median["test"]["transformer"]["fuel_mse"] == pytest.approx(2.0)
+    assert nvformer_wins(runs[0]["test"]) == 6 and nvformer_wins(runs[1]["test"]) == 0
+    assert nvformer_wins(mean["test"]) == 6  # 2.0 against 3.0 and 3.0
+    both = run(1.0, 2.0, 3.0)["test"]
+    both["nvformer"]["speed_mae"] = 2.5  # between the baselines: not better than both
+    assert nvformer_wins(both) == 5
+    assert nvformer_wins({"nvformer": both["nvformer"]}) is None
+
+
 def test_warmup_then_decay() -> None:
     cfg = TrainConfig(epochs=20, warmup_epochs=10)
     lrs = [lr_at(s, 10, cfg, 1e-3) for s in range(200)]
