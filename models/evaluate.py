@@ -14,7 +14,8 @@ kinds, trained on the same data): each run's table, then the mean and the median
 the runs per figure; ``--json`` then carries the mean. Every table ends with how many of
 its six figures NVFormer is better on than both baselines: with a dozen training trips
 the seed moves the figures by more than the models differ (docs/MODEL.md), so one run
-cannot settle the comparison.
+cannot settle the comparison. ``--ablate-context`` adds a row "nvformer, no context":
+NVFormer with its Sample Former output zeroed, i.e. what the context is worth.
 """
 
 from __future__ import annotations
