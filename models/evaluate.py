@@ -32,11 +32,13 @@ import torch
 from gateway.errors import ModelError
 from gateway.predict import PRED_IDX
 from models.checkpoint import Checkpoint, load_checkpoint
-from models.config import MODEL_KINDS
+from models.config import MODEL_KINDS, context_tokens
 from models.dataset import DatasetConfig, WindowSet, load_windows
 
 log = logging.getLogger(__name__)
 FIGURES = ("torque_mae", "torque_mse", "speed_mae", "speed_mse", "fuel_mae", "fuel_mse")
+NO_CONTEXT = "nvformer, no context"  # the ablation row (``evaluate(ablate_context=True)``)
+Results = dict[str, dict[str, dict[str, float]]]  # {split: {kind: {figure: value}}}
 
 
 @torch.no_grad()
@@ -58,7 +60,8 @@ def predict_windows(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: int
             torch.from_numpy(norm.normalize(future[..., :3], np.array([0, 1, 2]))),
         )
         if zero_context:
-            out = model.step(torch.zeros_like(model.context(args[0])), *args[1:]).numpy()
+            ctx = torch.zeros(args[0].shape[0], context_tokens(ckpt.config), ckpt.config.d_model)
+            out = model.step(ctx, *args[1:]).numpy()
         else:
             out = model(*args).numpy()
         preds.append(norm.denormalize(out, PRED_IDX))
@@ -86,12 +89,6 @@ def _dataset_config(ckpt: Checkpoint) -> DatasetConfig:
         raise ModelError("checkpoint has no data set config (not written by `npc train`?)")
     cfg["split"] = tuple(cfg["split"])
     return DatasetConfig(**cfg)
-
-
-Results = dict[str, dict[str, dict[str, float]]]  # {split: {kind: {figure: value}}}
-
-
-NO_CONTEXT = "nvformer, no context"  # the ablation row (``evaluate(ablate_context=True)``)
 
 
 def evaluate(models_dir: Path, data: Path, stride: int | None = None,

@@ -138,9 +138,10 @@ def test_context_ablation_row(trained, window_file) -> None:  # noqa: F811
         plain, zeroed = res[split]["nvformer"], res[split][NO_CONTEXT]
         assert plain != zeroed  # the context changes the predictions
         assert all(np.isfinite(v) for v in zeroed.values())
-        rows = {k: v for k, v in res[split].items() if k != NO_CONTEXT}
-        assert nvformer_wins(res[split]) == nvformer_wins(rows)
     assert NO_CONTEXT in format_table(res)
+    rows = {k: dict.fromkeys(plain, v) for k, v in
+            (("nvformer", 1.0), ("transformer", 2.0), ("lstm", 3.0), (NO_CONTEXT, 0.5))}
+    assert nvformer_wins(rows) == 6  # the ablation row is not a baseline to beat
 
 
 def test_aggregate_and_wins() -> None:
