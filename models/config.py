@@ -48,6 +48,12 @@ class NVFormerConfig:
     ctx_dropout: float = 0.5  # training only: share of sample sets whose context is zeroed;
     # without it the context names one of the 13 training trips and NVFormer overfits
     # (full fleet: val 17.6 vs train 9.7 x1e-4; with 0.5 val tracks train, docs/MODEL.md)
+    mass_aux: float = 0.1  # training only: weight of an auxiliary loss, the trip's gross
+    # mass (trip metadata, e.g. the fleet manifest) predicted from the pooled context, so
+    # the Sample Former learns to read the mass from the past climbs (without it the
+    # context knew the mass worse than the latest 2 km did, and added nothing); 0 = off;
+    # 0.1 beat 0.01 on validation (8.7 vs 9.1 x1e-4, docs/MODEL.md). Windows of trips
+    # without a known mass do not count (none known: trained without). Not exported.
     n_inference_layers: int = 2  # n_i: Inference Former encoder layers (paper: 2)
     n_decoder_layers: int = 2  # decoder layers (paper: 2)
     ff_mult: int = 4  # feed-forward width = ff_mult * d_model (vanilla Transformer ratio)
@@ -173,7 +179,7 @@ def config_for(kind: str, **overrides: Any) -> ModelConfig:
 LEGACY_DEFAULTS: dict[str, Any] = {"point_rnn": False, "rnn_width": 0, "rnn_stride": 1,
                                    "rnn_cell": "gru",
                                    "share_encoder": False, "ctx_noise": 0.0,
-                                   "ctx_dropout": 0.0, "ctx_reduce": True}
+                                   "ctx_dropout": 0.0, "ctx_reduce": True, "mass_aux": 0.0}
 
 
 def kind_has(kind: object, name: str) -> bool:

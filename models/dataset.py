@@ -299,9 +299,10 @@ def trips_from_logs(paths: Sequence[Path], meta: dict[str, dict[str, Any]] | Non
                     roads: dict[str, Any] | None = None) -> list[Trip]:
     """Recorded logs through the gateway's streaming decode + accumulator path.
 
-    ``meta[log name]`` may give ``truck`` and ``route`` (a CSV altitude profile, see
-    ``gateway.road.Route.from_csv``, starting at the trip start); ``roads[log name]`` a
-    slope function of trip distance instead. Without either, theta is 0.
+    ``meta[log name]`` may give ``truck``, ``route`` (a CSV altitude profile, see
+    ``gateway.road.Route.from_csv``, starting at the trip start) and ``gross_mass_kg``
+    (the target of NVFormer's auxiliary mass loss, ``mass_aux``); ``roads[log name]`` a
+    slope function of trip distance instead of the route. Without either, theta is 0.
     """
     from gateway.accumulate import DistanceAccumulator
     from gateway.decode import FrameDecoder
@@ -325,8 +326,10 @@ def trips_from_logs(paths: Sequence[Path], meta: dict[str, dict[str, Any]] | Non
         for msg in decode_recording(path, decoder):
             prims.extend(acc.update(msg.t, decoder.state))
         arrays = PrimitiveArrays.from_primitives(prims)
-        trips.append(Trip(path.stem, str(info.get("truck", path.stem)), arrays,
-                          {"source": "log"}))
+        extra = {"source": "log"}
+        if isinstance(info.get("gross_mass_kg"), int | float):
+            extra["gross_mass_kg"] = float(info["gross_mass_kg"])
+        trips.append(Trip(path.stem, str(info.get("truck", path.stem)), arrays, extra))
     return trips
 
 

@@ -15,7 +15,9 @@ the runs per figure; ``--json`` then carries the mean. Every table ends with how
 its six figures NVFormer is better on than both baselines: with a dozen training trips
 the seed moves the figures by more than the models differ (docs/MODEL.md), so one run
 cannot settle the comparison. ``--ablate-context`` adds a row "nvformer, no context":
-NVFormer with its Sample Former output zeroed, i.e. what the context is worth.
+NVFormer with its Sample Former output zeroed, i.e. what the context is worth. An
+NVFormer trained with the auxiliary mass loss (``mass_aux``) also gets a line with the
+RMSE of its context's gross-mass estimate (windows of trips with a known mass).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from models.dataset import DatasetConfig, WindowSet, load_windows
 log = logging.getLogger(__name__)
 FIGURES = ("torque_mae", "torque_mse", "speed_mae", "speed_mse", "fuel_mae", "fuel_mse")
 NO_CONTEXT = "nvformer, no context"  # the ablation row (``evaluate(ablate_context=True)``)
+MASS_ROW = "nvformer, context mass"  # {"rmse_t", "windows"}: the mass_aux head's estimate
 Results = dict[str, dict[str, dict[str, float]]]  # {split: {kind: {figure: value}}}
 
 
@@ -91,6 +94,30 @@ def _dataset_config(ckpt: Checkpoint) -> DatasetConfig:
     return DatasetConfig(**cfg)
 
 
+@torch.no_grad()
+def context_mass_rmse(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: int = 512
+                      ) -> dict[str, float] | None:
+    """RMSE [t] of the context's gross-mass estimate (an NVFormer with a mass head), over
+    the windows of ``idx`` whose trip has a known mass; None without head or masses."""
+    from models.train import mass_stats, trip_masses
+
+    model = ckpt.build().eval()
+    if getattr(model, "mass_head", None) is None:
+        return None
+    truth = trip_masses(ws)[ws.trip_index[idx]]
+    idx, truth = idx[np.isfinite(truth)], truth[np.isfinite(truth)]
+    if idx.size == 0:
+        return None
+    mean, std = mass_stats(ws, ws.indices("train"))
+    est = []
+    for k in range(0, idx.size, batch):
+        samples, _, _ = ws.gather(idx[k : k + batch])
+        ctx = model.context(torch.from_numpy(ckpt.norm.normalize(samples)))
+        est.append(model.mass(ctx).numpy().astype(np.float64) * std + mean)
+    err = np.concatenate(est) - truth
+    return {"rmse_t": float(np.sqrt(np.mean(err**2))) / 1e3, "windows": float(idx.size)}
+
+
 def evaluate(models_dir: Path, data: Path, stride: int | None = None,
              cache: dict[str, WindowSet] | None = None, ablate_context: bool = False
              ) -> Results:
@@ -125,6 +152,9 @@ def evaluate(models_dir: Path, data: Path, stride: int | None = None,
                 if ablate_context and kind == "nvformer":
                     results[split][NO_CONTEXT] = figures(
                         *predict_windows(ckpt, ws, idx, zero_context=True))
+                mass = context_mass_rmse(ckpt, ws, idx) if kind == "nvformer" else None
+                if mass is not None:
+                    results[split][MASS_ROW] = mass
     return results
 
 
@@ -134,10 +164,10 @@ def aggregate(runs: list[Results], how: str) -> Results:
     out: Results = {}
     for split in ("test", "holdout"):
         out[split] = {}
-        for kind in (*MODEL_KINDS, NO_CONTEXT):
+        for kind in (*MODEL_KINDS, NO_CONTEXT, MASS_ROW):
             rows = [r[split][kind] for r in runs if kind in r.get(split, {})]
             if rows:
-                out[split][kind] = {f: float(reduce([row[f] for row in rows])) for f in FIGURES}
+                out[split][kind] = {f: float(reduce([row[f] for row in rows])) for f in rows[0]}
     return out
 
 
@@ -172,6 +202,10 @@ def format_table(results: Results, title: str = "") -> str:
         wins = nvformer_wins(rows)
         if wins is not None:
             lines.append(f"nvformer better than both baselines on {wins} of 6 figures")
+        if MASS_ROW in rows:
+            m = rows[MASS_ROW]
+            lines.append(f"nvformer context's gross-mass estimate: RMSE {m['rmse_t']:.2f} t "
+                         f"({int(m['windows'])} windows)")
         lines.append("")
     return "\n".join(lines)
 

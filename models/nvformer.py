@@ -137,6 +137,8 @@ class NVFormer(nn.Module):
         shared = (self.inference.embed_latest, self.inference.encoder) \
             if cfg.share_encoder else None
         self.sample_former = SampleFormer(cfg, shared)
+        # training only (mass_aux > 0): pooled context -> the trip's normalised gross mass
+        self.mass_head = nn.Linear(cfg.d_model, 1) if cfg.mass_aux > 0 else None
 
     def _regularise(self, ctx: torch.Tensor) -> torch.Tensor:
         """Training only: noise on the context tokens and whole-context dropout.
@@ -157,6 +159,12 @@ class NVFormer(nn.Module):
         """(B, p, l_h, m) -> (B, tokens, d): run once per sample-primitive refresh."""
         return self.sample_former(samples)
 
+    def mass(self, ctx: torch.Tensor) -> torch.Tensor:
+        """(B, tokens, d) context -> (B,) normalised gross mass (the auxiliary task)."""
+        if self.mass_head is None:
+            raise ValueError("mass: the config has mass_aux = 0 (no mass head)")
+        return self.mass_head(ctx.mean(dim=1))[:, 0]
+
     def step(self, ctx: torch.Tensor, latest: torch.Tensor, futures: torch.Tensor) -> torch.Tensor:
         """ctx (B_m, l_h, d), latest (B_m, l_h, m), futures (n, l_f, m_f) -> (n, l_f, m_r)."""
         return self.inference(latest, futures, ctx)
@@ -167,15 +175,21 @@ class NVFormer(nn.Module):
         latest: torch.Tensor,
         futures: torch.Tensor,
         set_index: torch.Tensor | None = None,
-    ) -> torch.Tensor:
+        with_mass: bool = False,
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """Training/unsplit form: latest and futures have batch B -> (B, l_f, m_r).
 
         samples is (B, p, l_h, m), or with ``set_index`` (B,) the U distinct sample sets
         (U, p, l_h, m) of the batch: the Sample Former then runs U times, not B.
+        ``with_mass``: also the auxiliary mass prediction per window (B,), read from the
+        context before its training noise and dropout.
         """
         ctx = self.context(samples)  # (B or U, l_h/patch, d)
+        mass = self.mass(ctx) if with_mass else None  # (B or U,)
         if self.training and (self.cfg.ctx_noise > 0 or self.cfg.ctx_dropout > 0):
             ctx = self._regularise(ctx)
         if set_index is not None:
             ctx = ctx[set_index]  # (B, l_h/patch, d)
-        return self.step(ctx, latest, futures)
+            mass = None if mass is None else mass[set_index]
+        out = self.step(ctx, latest, futures)
+        return out if mass is None else (out, mass)

@@ -19,7 +19,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -79,6 +79,14 @@ class TensorWindows:
         self.l_h, self.l_f = ws.config.l_h, ws.config.l_f
         self.ar_h = torch.arange(self.l_h, device=device)
         self.ar_f = torch.arange(self.l_f, device=device) + self.l_h
+        self.mass = torch.from_numpy(trip_masses(ws)[ws.trip_index]).to(device)  # (W,) kg
+
+    def mass_target(self, idx: torch.Tensor, mean: float, std: float
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(normalised gross mass (B,), known (B,) bool) of windows idx."""
+        m = self.mass[idx]
+        known = torch.isfinite(m)
+        return torch.where(known, (m - mean) / std, torch.zeros_like(m)), known
 
     def batch(self, idx: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """-> sets (U,p,l_h,6), set index (B,) into them, latest (B,l_h,6), futures
@@ -88,6 +96,26 @@ class TensorWindows:
         future = self.points[s[:, None] + self.ar_f]
         uniq, inverse = torch.unique(self.set_index[idx], return_inverse=True)
         return self.sets[uniq], inverse, latest, future[..., :3], future[..., 3:]
+
+
+def trip_masses(ws: WindowSet) -> np.ndarray:
+    """Gross mass [kg] per trip of ``ws`` (float32, NaN where the trip metadata has none)."""
+    out = np.full(len(ws.trips), np.nan, np.float32)
+    for k, trip in enumerate(ws.trips):
+        m = trip.get("gross_mass_kg")
+        if isinstance(m, int | float) and math.isfinite(m) and m > 0:
+            out[k] = m
+    return out
+
+
+def mass_stats(ws: WindowSet, train_idx: np.ndarray) -> tuple[float, float]:
+    """Mean and std [kg] of the training windows' gross mass (the auxiliary target's scale)."""
+    m = trip_masses(ws)[ws.trip_index[train_idx]]
+    m = m[np.isfinite(m)]
+    if m.size == 0:
+        raise InputFormatError("mass_aux > 0 needs the trips' gross mass (gross_mass_kg in the "
+                               "fleet manifest or trips.json); no training trip has one")
+    return float(m.mean()), float(max(m.std(), 1.0))
 
 
 def lr_at(step: int, steps_per_epoch: int, cfg: TrainConfig, lr: float,
@@ -177,8 +205,16 @@ def train(
         train_idx = np.sort(
             np.random.default_rng(tcfg.seed).choice(train_idx, tcfg.max_train_windows, False)
         )
+    if getattr(cfg, "mass_aux", 0.0) > 0 and not np.isfinite(
+            trip_masses(ws)[ws.trip_index[train_idx]]).any():
+        log.warning("mass_aux %g needs the trips' gross mass (gross_mass_kg in the fleet "
+                    "manifest or trips.json), no training trip has one: training without "
+                    "the auxiliary mass loss (the checkpoint records mass_aux 0)", cfg.mass_aux)
+        cfg = replace(cfg, mass_aux=0.0)
     norm = Normalization(*fit_normalization_arrays(ws.train_points()))
     data = TensorWindows(ws, norm, device)
+    mass_aux = float(getattr(cfg, "mass_aux", 0.0))
+    mass_scale = mass_stats(ws, train_idx) if mass_aux > 0 else (0.0, 1.0)
     torch.manual_seed(tcfg.seed)  # identical initial weights on every rank
     model = build_model(cfg).to(device)
     net: nn.Module = model
@@ -223,11 +259,19 @@ def train(
                 break
             for group in opt.param_groups:
                 group["lr"] = lr_at(step, steps_per_epoch, tcfg, lr, schedule)
-            sets, inverse, latest, futures, target = data.batch(torch.from_numpy(b_np).to(device))
-            out = net(sets, latest, futures, inverse)
-            loss = nn.functional.mse_loss(out, target)
+            b = torch.from_numpy(b_np).to(device)
+            sets, inverse, latest, futures, target = data.batch(b)
+            if mass_aux > 0:
+                out, mass = net(sets, latest, futures, inverse, with_mass=True)
+                loss = nn.functional.mse_loss(out, target)
+                m_true, known = data.mass_target(b, *mass_scale)
+                aux = ((mass - m_true) ** 2 * known).sum() / known.sum().clamp(min=1)
+                loss_total = loss + mass_aux * aux
+            else:
+                out = net(sets, latest, futures, inverse)
+                loss_total = loss = nn.functional.mse_loss(out, target)
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            loss_total.backward()
             if tcfg.grad_clip > 0:
                 nn.utils.clip_grad_norm_(net.parameters(), tcfg.grad_clip)
             opt.step()

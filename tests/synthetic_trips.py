@@ -77,5 +77,6 @@ def synthetic_trips(n_trucks: int = 3, trips_per_truck: int = 3, km: float = 12.
             mass = float(rng.uniform(18.5, 36.0))
             k = truck * trips_per_truck + j
             trips.append(Trip(f"truck{truck}-trip{j}", f"truck{truck}",
-                              synthetic_prims(seed * 100 + k, km, mass), {"mass_t": mass}))
+                              synthetic_prims(seed * 100 + k, km, mass),
+                              {"gross_mass_kg": 1000.0 * mass}))
     return trips

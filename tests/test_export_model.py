@@ -130,3 +130,17 @@ def test_place_attention_bias_moves_only_four_input_nodes() -> None:
     assert list(model.graph.node[0].input) == ["q", "k", "v", "", "", "m"]
     assert list(model.graph.node[1].input) == ["q", "k", "v"]
     assert list(model.graph.node[2].input) == ["a", "b"]
+
+
+def test_mass_head_is_not_exported_and_parity_holds(windows, tmp_path: Path) -> None:  # noqa: F811
+    """A model trained with the auxiliary mass loss exports the same two graphs."""
+    ckpt = random_checkpoint("nvformer", windows, seed=2, mass_aux=0.1)
+    assert any(k.startswith("mass_head.") for k in ckpt.state_dict)
+    export_checkpoint(ckpt, tmp_path)
+    pred = load_predictor(tmp_path, threads=1)
+    samples, latest, futures, _ = physical_inputs(windows, "test", 2, n=4)
+    norm = ckpt.norm
+    s, la = norm.normalize(samples), norm.normalize(latest)
+    f = norm.normalize(futures, np.array([0, 1, 2]))
+    got = pred.predict_normalized(s, la, f)
+    assert np.abs(_torch_normalised(ckpt, s, la, f) - got).max() < 1e-4

@@ -274,3 +274,29 @@ def test_sequence_first_head_equals_batch_first(cell: str, stride: int) -> None:
     with torch.no_grad():
         torch.testing.assert_close(head(y, x, state), _batch_first_head(head, y, x, state),
                                    rtol=1e-5, atol=1e-6)
+
+
+def test_mass_head_per_window_and_only_when_configured() -> None:
+    """with_mass: the pooled context's mass per window (set_index mapped); same output."""
+    model = NVFormer(tiny_config("nvformer", mass_aux=0.1)).eval()
+    samples, latest, futures = _inputs(4)
+    sets, index = samples[:2], torch.tensor([0, 1, 1, 0])
+    with torch.no_grad():
+        out, mass = model(sets, latest, futures, index, with_mass=True)
+        torch.testing.assert_close(out, model(sets, latest, futures, index))
+        torch.testing.assert_close(mass, model.mass(model.context(sets))[index])
+    assert mass.shape == (4,)
+    assert mass[0] == mass[3] and mass[0] != mass[1]
+    plain = NVFormer(tiny_config("nvformer", mass_aux=0.0))
+    assert plain.mass_head is None
+    with pytest.raises(ValueError, match="mass_aux"):
+        plain.mass(torch.zeros(1, 4, 16))
+
+
+def test_checkpoints_from_before_the_mass_head_load_without_it() -> None:
+    cfg = tiny_config("nvformer")
+    assert cfg.mass_aux > 0  # the shipped default
+    old = {k: v for k, v in to_dict(cfg).items() if k != "mass_aux"}
+    legacy = config_from_dict(old)
+    assert legacy.mass_aux == 0.0
+    assert NVFormer(legacy).mass_head is None

@@ -65,14 +65,19 @@ def test_checkpoint_carries_config_norm_and_data(trained, windows) -> None:  # n
 
 def test_evaluate_table(trained, window_file) -> None:  # noqa: F811
     root, _ = trained
+    from models.evaluate import MASS_ROW
+
     results = evaluate(root, window_file)
-    for split in ("test", "holdout"):
-        assert set(results[split]) == {"nvformer", "lstm", "transformer"}
-        for figs in results[split].values():
+    for split in ("test", "holdout"):  # NVFormer trained with mass_aux: its mass row too
+        assert set(results[split]) == {"nvformer", "lstm", "transformer", MASS_ROW}
+        for kind in ("nvformer", "lstm", "transformer"):
+            figs = results[split][kind]
             assert all(np.isfinite(v) and v >= 0 for v in figs.values())
             assert figs["torque_mse"] >= figs["torque_mae"] ** 2 - 1e-9  # Jensen
+        assert results[split][MASS_ROW]["rmse_t"] > 0
     text = format_table(results)
     assert "held-out truck" in text and "nvformer" in text
+    assert text.count("gross-mass estimate: RMSE") == 2
 
 
 def test_evaluate_refuses_other_data(trained, tmp_path) -> None:
@@ -124,8 +129,9 @@ def test_cli_evaluate_several_runs_mean_and_median(trained, window_file, tmp_pat
     assert text.count("better than both baselines on") == 8  # 2 runs + mean + median, x2
     single = evaluate(root, window_file)["test"]
     last = json.loads(text.strip().splitlines()[-1])
-    for kind, figs in single.items():  # identical copies: the mean is the run
-        assert last[kind] == pytest.approx(figs)
+    assert set(last) == {"nvformer", "lstm", "transformer"}  # the JSON: the models only
+    for kind in last:  # identical copies: the mean is the run
+        assert last[kind] == pytest.approx(single[kind])
 
 
 def test_context_ablation_row(trained, window_file) -> None:  # noqa: F811
@@ -272,3 +278,65 @@ def test_weight_average_checkpoint_is_what_was_validated(windows, tmp_path) -> N
     data = TensorWindows(windows, ckpt.norm, torch.device("cpu"))
     loss = evaluate_loss(ckpt.build(), data, windows.indices("val"), 256, Dist())
     assert loss == pytest.approx(s["best_val_loss"], rel=1e-5)
+
+
+def test_mass_aux_teaches_the_context_the_trip_mass(windows, tmp_path) -> None:  # noqa: F811
+    """With the auxiliary mass loss the pooled context predicts each trip's gross mass."""
+    from models.train import mass_stats, trip_masses
+
+    cfg = tiny_config("nvformer", mass_aux=1.0)
+    s = train("nvformer", windows, tmp_path / "nv", quick_train_config(epochs=12), cfg,
+              progress=False)
+    assert s["epochs_run"] == 12
+    ckpt = load_checkpoint(tmp_path / "nv" / "model.pt")
+    assert ckpt.config.mass_aux == 1.0
+    model = ckpt.build().eval()
+    idx = windows.indices("train")
+    samples, _, _ = windows.gather(idx)
+    with torch.no_grad():
+        pred = model.mass(model.context(torch.from_numpy(ckpt.norm.normalize(samples))))
+    mean, std = mass_stats(windows, idx)
+    truth = (trip_masses(windows)[windows.trip_index[idx]] - mean) / std  # std 1
+    rmse = float(np.sqrt(np.mean((pred.numpy() - truth) ** 2)))
+    assert rmse < 0.6, rmse  # a constant guess gives 1.0
+    # the figure npc evaluate prints for such a model, in tonnes
+    from models.evaluate import MASS_ROW, context_mass_rmse
+
+    m = context_mass_rmse(ckpt, windows, idx)  # (tiny data: 1 test trip, so the train split)
+    assert m is not None and m["windows"] == idx.size
+    assert m["rmse_t"] == pytest.approx(rmse * std / 1e3, rel=1e-4)
+    text = format_table({"test": {MASS_ROW: m}, "holdout": {}})
+    assert f"RMSE {m['rmse_t']:.2f} t" in text
+
+
+def test_no_mass_row_without_a_mass_head(trained, windows) -> None:  # noqa: F811
+    from models.evaluate import context_mass_rmse
+    from tests.model_fixtures import random_checkpoint
+
+    root, _ = trained  # trained with the default mass_aux: the row is there
+    ckpt = load_checkpoint(root / "nvformer" / "model.pt")
+    assert ckpt.config.mass_aux > 0
+    assert context_mass_rmse(ckpt, windows, windows.indices("test")) is not None
+    plain = random_checkpoint("nvformer", windows, mass_aux=0.0)
+    assert context_mass_rmse(plain, windows, windows.indices("test")) is None
+
+
+def test_mass_aux_without_trip_masses_trains_without_it(windows, tmp_path, caplog) -> None:  # noqa: F811
+    """Logs with no known masses: a warning, and the checkpoint says mass_aux 0 (no head)."""
+    from dataclasses import replace
+
+    from models.train import mass_stats, trip_masses
+
+    assert np.isfinite(trip_masses(windows)).all()
+    blind = replace(windows, trips=[{k: v for k, v in t.items() if k != "gross_mass_kg"}
+                                    for t in windows.trips])
+    assert np.isnan(trip_masses(blind)).all()
+    with pytest.raises(InputFormatError, match="gross_mass_kg"):
+        mass_stats(blind, blind.indices("train"))
+    with caplog.at_level("WARNING", logger="models.train"):
+        train("nvformer", blind, tmp_path / "nv", quick_train_config(epochs=1),
+              tiny_config("nvformer", mass_aux=0.1), progress=False)
+    assert "without the auxiliary mass loss" in caplog.text
+    ckpt = load_checkpoint(tmp_path / "nv" / "model.pt")
+    assert ckpt.config.mass_aux == 0.0
+    assert not any(k.startswith("mass_head.") for k in ckpt.state_dict)
