@@ -178,7 +178,9 @@ def _from_hash(m: re.Match[str]) -> can.Message | None:
     t = float(m["t"]) if m["t"] is not None else 0.0
     if m["fd"] is None and payload[:1] in ("R", "r"):
         dlc_text = payload[1:]
-        if dlc_text and not (dlc_text.isdigit() and int(dlc_text) <= 8):
+        # ASCII digits only: str.isdigit() also accepts e.g. '¹', which int() refuses
+        if dlc_text and not (dlc_text.isascii() and dlc_text.isdigit()
+                             and int(dlc_text) <= 8):
             return None
         return can.Message(
             timestamp=t,

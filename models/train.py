@@ -1,9 +1,11 @@
 """``npc train --model nvformer|lstm|transformer --data DIR --out DIR``.
 
-One loop for the three models: Adam, MSE on the normalised (T, S, f) of the future,
-linear warm-up then cosine decay (per step), validation every epoch, early stopping on
-the validation loss, seeds, a tqdm progress bar. Checkpoints carry their config, the
-normalisation (training split only) and a data summary: ``OUT/model.pt`` is the best
+One loop for the three models: Adam, MSE on the normalised (T, S, f) of the future
+(NVFormer with ``mass_aux`` > 0: plus that weight times the MSE of its context's estimate
+of the trip's normalised gross mass, the auxiliary task), linear warm-up then cosine
+decay (per step), validation every epoch, early stopping on the validation loss, seeds,
+a tqdm progress bar. Checkpoints carry their config, the normalisation (training split
+only) and a data summary: ``OUT/model.pt`` is the best
 epoch, ``OUT/last.pt`` the latest. Under ``torchrun`` (env ``WORLD_SIZE`` > 1) it runs
 DistributedDataParallel (gloo on CPU, nccl when CUDA is there): each rank trains on
 its own shard of every epoch's permutation, validation losses are all-reduced so every

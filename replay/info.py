@@ -159,7 +159,7 @@ def inspect(path: Path | str) -> RecordingInfo:
     info.chunks_lost = result.chunks_lost
     info.damage = [str(d) for d in result.damage]
     bitrate = info.metadata.get(ms.RECORDING_METADATA, {}).get("bitrate", "")
-    if bitrate.isdigit() and int(bitrate) > 0:
+    if bitrate.isascii() and bitrate.isdigit() and int(bitrate) > 0:
         info.bitrate, info.bitrate_assumed = int(bitrate), False
     if (
         result.statistics_message_count is not None

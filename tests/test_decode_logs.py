@@ -59,6 +59,7 @@ def test_hash_form_with_and_without_timestamp() -> None:
         "(0.1) can0 800 [1] 01",  # 11-bit id too big
         "(0.1) can0 7FFFFFFF [1] 01",  # flag bits candump never prints
         "(0.1) can0 18FEF100 [8] 01 02 03 04 05 06 07 0G",
+        "(0.1) can0 18FEF100#R\u00b9",  # a remote frame's DLC that isdigit() but not int()
     ],
 )
 def test_bad_lines_are_none(line: str) -> None:
