@@ -50,8 +50,8 @@ class NVFormerConfig:
     # (full fleet: val 17.6 vs train 9.7 x1e-4; with 0.5 val tracks train, docs/MODEL.md)
     mass_aux: float = 0.1  # training only: weight of an auxiliary loss, the trip's gross
     # mass (trip metadata, e.g. the fleet manifest) predicted from the pooled context, so
-    # the Sample Former learns to read the mass from the past climbs (without it the
-    # context knew the mass worse than the latest 2 km did, and added nothing); 0 = off;
+    # the Sample Former learns to read the mass from the past climbs (without it, zeroing
+    # the context cost only 0.2 % of the test torque MAE; with it 11 %); 0 = off;
     # 0.1 beat 0.01 on validation (8.7 vs 9.1 x1e-4, docs/MODEL.md). Windows of trips
     # without a known mass do not count (none known: trained without). Not exported.
     n_inference_layers: int = 2  # n_i: Inference Former encoder layers (paper: 2)
