@@ -108,7 +108,8 @@ def context_mass_rmse(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: i
     idx, truth = idx[np.isfinite(truth)], truth[np.isfinite(truth)]
     if idx.size == 0:
         return None
-    mean, std = mass_stats(ws, ws.indices("train"))
+    # the scale training used (recorded since; older checkpoints: the full training split)
+    mean, std = ckpt.data_summary.get("mass_scale_kg") or mass_stats(ws, ws.indices("train"))
     est = []
     for k in range(0, idx.size, batch):
         samples, _, _ = ws.gather(idx[k : k + batch])

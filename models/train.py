@@ -5,8 +5,8 @@ One loop for the three models: Adam, MSE on the normalised (T, S, f) of the futu
 of the trip's normalised gross mass, the auxiliary task), linear warm-up then cosine
 decay (per step), validation every epoch, early stopping on the validation loss, seeds,
 a tqdm progress bar. Checkpoints carry their config, the normalisation (training split
-only) and a data summary: ``OUT/model.pt`` is the best
-epoch, ``OUT/last.pt`` the latest. Under ``torchrun`` (env ``WORLD_SIZE`` > 1) it runs
+only) and a data summary: ``OUT/model.pt`` is the best epoch, ``OUT/last.pt`` the latest.
+Under ``torchrun`` (env ``WORLD_SIZE`` > 1) it runs
 DistributedDataParallel (gloo on CPU, nccl when CUDA is there): each rank trains on
 its own shard of every epoch's permutation, validation losses are all-reduced so every
 rank takes the same early-stopping decision, rank 0 writes the files.
@@ -207,16 +207,17 @@ def train(
         train_idx = np.sort(
             np.random.default_rng(tcfg.seed).choice(train_idx, tcfg.max_train_windows, False)
         )
-    if getattr(cfg, "mass_aux", 0.0) > 0 and not np.isfinite(
-            trip_masses(ws)[ws.trip_index[train_idx]]).any():
-        log.warning("mass_aux %g needs the trips' gross mass (gross_mass_kg in the fleet "
-                    "manifest or trips.json), no training trip has one: training without "
-                    "the auxiliary mass loss (the checkpoint records mass_aux 0)", cfg.mass_aux)
-        cfg = replace(cfg, mass_aux=0.0)
+    mass_scale: tuple[float, float] | None = None  # (mean, std) kg: the auxiliary target
+    if getattr(cfg, "mass_aux", 0.0) > 0:
+        try:
+            mass_scale = mass_stats(ws, train_idx)
+        except InputFormatError as e:
+            log.warning("%s: training without the auxiliary mass loss (the checkpoint "
+                        "records mass_aux 0)", e)
+            cfg = replace(cfg, mass_aux=0.0)
     norm = Normalization(*fit_normalization_arrays(ws.train_points()))
     data = TensorWindows(ws, norm, device)
-    mass_aux = float(getattr(cfg, "mass_aux", 0.0))
-    mass_scale = mass_stats(ws, train_idx) if mass_aux > 0 else (0.0, 1.0)
+    mass_aux = float(getattr(cfg, "mass_aux", 0.0)) if mass_scale is not None else 0.0
     torch.manual_seed(tcfg.seed)  # identical initial weights on every rank
     model = build_model(cfg).to(device)
     net: nn.Module = model
@@ -232,6 +233,8 @@ def train(
     data_summary = ws.summary()
     if tcfg.max_train_windows:
         data_summary["train_windows_used"] = int(train_idx.size)
+    if mass_scale is not None:  # how the mass head's output maps back to kg (evaluate)
+        data_summary["mass_scale_kg"] = list(mass_scale)
     history: list[dict[str, float]] = []
     best = (math.inf, -1)
     stale = 0
@@ -263,7 +266,7 @@ def train(
                 group["lr"] = lr_at(step, steps_per_epoch, tcfg, lr, schedule)
             b = torch.from_numpy(b_np).to(device)
             sets, inverse, latest, futures, target = data.batch(b)
-            if mass_aux > 0:
+            if mass_scale is not None:
                 out, mass = net(sets, latest, futures, inverse, with_mass=True)
                 loss = nn.functional.mse_loss(out, target)
                 m_true, known = data.mass_target(b, *mass_scale)

@@ -290,6 +290,8 @@ def test_mass_aux_teaches_the_context_the_trip_mass(windows, tmp_path) -> None: 
     assert s["epochs_run"] == 12
     ckpt = load_checkpoint(tmp_path / "nv" / "model.pt")
     assert ckpt.config.mass_aux == 1.0
+    assert ckpt.data_summary["mass_scale_kg"] == pytest.approx(
+        list(mass_stats(windows, windows.indices("train"))))
     model = ckpt.build().eval()
     idx = windows.indices("train")
     samples, _, _ = windows.gather(idx)
