@@ -40,6 +40,8 @@ from typing import Any
 
 import numpy as np
 
+from replay.workers import pool_results
+
 log = logging.getLogger(__name__)
 
 METHODS: tuple[str, ...] = ("pcc", "cc", "oracle", "npc_nvformer", "npc_lstm",
@@ -297,14 +299,10 @@ def run_all(specs: Sequence[RunSpec], jobs: int = 2, progress: bool = True
             for spec in order:
                 rows.append(run_one(spec))
                 bar.update(1)
-        else:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(jobs, maxtasksperchild=40) as pool:
-                for row in pool.imap_unordered(run_one, order):
-                    rows.append(row)
-                    bar.update(1)
+        else:  # workers stop with this process (SIGTERM included: replay.workers)
+            for row in pool_results(run_one, order, jobs, maxtasksperchild=40):
+                rows.append(row)
+                bar.update(1)
     finally:
         bar.close()
     key = {s.key: i for i, s in enumerate(specs)}

@@ -26,11 +26,9 @@ from __future__ import annotations
 import json
 import logging
 import math
-import multiprocessing
 import random
 import time
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,6 +37,7 @@ import numpy as np
 
 from gateway.errors import ConfigError, InputFormatError
 from replay.roads import KMH, RoadProfile, Terrain, generate_terrain
+from replay.workers import pool_results
 
 log = logging.getLogger(__name__)
 
@@ -399,9 +398,8 @@ def generate(
     if workers == 1 or len(jobs) == 1:
         results = [_run_one(j) for j in jobs]
     else:
-        ctx = multiprocessing.get_context("fork")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            results = list(pool.map(_run_one, jobs))
+        # workers stop with this process, on SIGTERM too (replay.workers)
+        results = list(pool_results(_run_one, jobs, workers, start_method="fork"))
     wall = time.perf_counter() - wall0
     results.sort(key=lambda r: r["trip_id"])
     dist = sum(r["distance_m"] for r in results)

@@ -1,0 +1,98 @@
+"""Worker pools of npc eval / npc fleet stop with their parent (replay.workers)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from replay.workers import Terminated, pool_results, sigterm_as_interrupt
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def _fail(x: int) -> int:
+    raise ValueError(f"bad item {x}")
+
+
+def test_sigterm_raises_inside_and_old_handler_comes_back() -> None:
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(Terminated), sigterm_as_interrupt():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)  # the handler runs between bytecodes: never reached
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_pool_results_returns_every_result(method: str) -> None:
+    assert sorted(pool_results(_square, range(7), 2, start_method=method)) == [
+        x * x for x in range(7)]
+
+
+def test_a_worker_error_reaches_the_caller() -> None:
+    with pytest.raises(ValueError, match="bad item"):
+        list(pool_results(_fail, range(3), 2, start_method="fork"))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not yet reaped by init) counts as gone
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_sigterm_to_the_parent_stops_the_workers(tmp_path: Path, method: str) -> None:
+    script = tmp_path / "parent.py"
+    script.write_text(textwrap.dedent(f"""
+        import os, sys, time
+        from replay.workers import Terminated, pool_results
+
+        def work(i):
+            print("worker", os.getpid(), flush=True)
+            time.sleep(60)
+            return i
+
+        if __name__ == "__main__":
+            try:
+                for _ in pool_results(work, range(4), 2, start_method={method!r}):
+                    pass
+            except Terminated:
+                print("terminated", flush=True)
+                sys.exit(143)
+    """))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE,
+                            text=True, env=env, cwd=tmp_path)
+    assert proc.stdout is not None
+    pids = []
+    try:
+        while len(pids) < 2:  # both workers have started a task
+            line = proc.stdout.readline()
+            assert line, "parent exited before its workers started"
+            pids.append(int(line.split()[1]))
+        proc.send_signal(signal.SIGTERM)
+        rest, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143 and "terminated" in rest
+    deadline = time.monotonic() + 10
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(p) for p in pids), f"workers {pids} outlived their parent"
