@@ -61,6 +61,26 @@ def causal_mask(length: int) -> torch.Tensor:
     return torch.triu(torch.full((length, length), float("-inf")), diagonal=1)
 
 
+def attention_core(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int,
+                   scale: float, bias: torch.Tensor | None = None,
+                   drop: nn.Module | None = None) -> torch.Tensor:
+    """Scaled dot-product attention of projected q (B, Lq, d) to k and v (Bm, Lk, d),
+    Bm in {1, B}; ``bias`` additive, broadcast to (B, h, Lq, Lk) -> (B, Lq, d)."""
+    lq, lk, d = int(q.shape[1]), int(k.shape[1]), int(q.shape[2])  # graph constants
+    dh = d // heads
+    qh = q.reshape(-1, lq, heads, dh).transpose(1, 2)  # (B, h, Lq, dh)
+    kh = k.reshape(-1, lk, heads, dh).transpose(1, 2)  # (Bm, h, Lk, dh)
+    vh = v.reshape(-1, lk, heads, dh).transpose(1, 2)  # (Bm, h, Lk, dh)
+    att = torch.matmul(qh, kh.transpose(-2, -1)) * scale  # (B, h, Lq, Lk)
+    if bias is not None:
+        att = att + bias
+    att = torch.softmax(att, dim=-1)
+    if drop is not None:
+        att = drop(att)
+    y = torch.matmul(att, vh)  # (B, h, Lq, dh)
+    return y.transpose(1, 2).reshape(-1, lq, d)  # (B, Lq, d)
+
+
 class _FusedAttention(torch.autograd.Function):
     """Scaled dot-product attention that exports as ``com.microsoft::MultiHeadAttention``.
 
@@ -73,16 +93,7 @@ class _FusedAttention(torch.autograd.Function):
     @staticmethod
     def forward(ctx: Any, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
                 bias: torch.Tensor | None, heads: int, scale: float) -> torch.Tensor:
-        b, lq, d = q.shape
-        lk, dh = k.shape[1], d // heads
-        qh = q.reshape(b, lq, heads, dh).transpose(1, 2)  # (B, h, Lq, dh)
-        kh = k.reshape(b, lk, heads, dh).transpose(1, 2)  # (B, h, Lk, dh)
-        vh = v.reshape(b, lk, heads, dh).transpose(1, 2)  # (B, h, Lk, dh)
-        att = torch.matmul(qh, kh.transpose(-2, -1)) * scale  # (B, h, Lq, Lk)
-        if bias is not None:
-            att = att + bias
-        y = torch.matmul(torch.softmax(att, dim=-1), vh)  # (B, h, Lq, dh)
-        return y.transpose(1, 2).reshape(b, lq, d)
+        return attention_core(q, k, v, heads, scale, bias)  # what the fused node computes
 
     @staticmethod
     def symbolic(g: Any, q: Any, k: Any, v: Any, bias: Any, heads: int, scale: float) -> Any:
@@ -113,30 +124,21 @@ class Attention(nn.Module):
     def forward(
         self, x: torch.Tensor, mem: torch.Tensor, mask: torch.Tensor | None = None
     ) -> torch.Tensor:
-        lq, lk = int(x.shape[1]), int(mem.shape[1])  # constants in the graph (static shapes)
         if mask is None and mem.shape[0] == 1:  # one memory for every query: one matmul
             return self._shared(x, mem)
         if torch.onnx.is_in_onnx_export() and x.shape[0] == mem.shape[0]:
             return self._fused(x, mem, mask)
-        q = self.q(x).reshape(-1, lq, self.h, self.dh).transpose(1, 2)  # (B, h, Lq, dh)
         k, v = self.kv(mem).chunk(2, dim=-1)  # (Bm, Lk, d) each, Bm in {1, B}
-        k = k.reshape(-1, lk, self.h, self.dh).transpose(1, 2)  # (Bm, h, Lk, dh)
-        v = v.reshape(-1, lk, self.h, self.dh).transpose(1, 2)  # (Bm, h, Lk, dh)
-        att = torch.matmul(q, k.transpose(-2, -1)) * self.scale  # (B, h, Lq, Lk)
-        if mask is not None:
-            att = att + mask  # (Lq, Lk) broadcast
-        att = self.drop(torch.softmax(att, dim=-1))
-        y = torch.matmul(att, v)  # (B, h, Lq, dh)
-        y = y.transpose(1, 2).reshape(-1, lq, self.d)  # (B, Lq, d)
-        return self.out(y)
+        # mask (Lq, Lk) broadcast over batch and heads
+        return self.out(attention_core(self.q(x), k, v, self.h, self.scale, mask, self.drop))
 
     def _fused(self, x: torch.Tensor, mem: torch.Tensor, mask: torch.Tensor | None
                ) -> torch.Tensor:
         """Export only: the attention core as one onnxruntime MultiHeadAttention node.
 
-        The same arithmetic as the general path (``_FusedAttention.forward`` is that
-        path); the fused kernel skips the head transposes, the mask add and a softmax
-        pass per layer (about 0.7 ms of 1.9 per decoder layer at n = 400).
+        The same arithmetic as the general path (both are ``attention_core``); the fused
+        kernel skips the head transposes, the mask add and a softmax pass per layer (about
+        0.7 ms of 1.9 per decoder layer at n = 400).
         """
         k, v = self.kv(mem).chunk(2, dim=-1)  # (B, Lk, d) each
         bias = None
