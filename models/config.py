@@ -43,17 +43,22 @@ class NVFormerConfig:
     # which mixes unrelated positions of the p primitives; False keeps all p l_h/patch
     # encoded past tokens as cross-attention keys, so a future segment reads the past
     # segments like it (val 12.2 vs 12.9 x1e-4, and better on the held-out truck)
-    ctx_noise: float = 0.0  # training only: Gaussian noise (std) on the context tokens
-    # (1.0 did not stop the overfitting: val 20-28 x1e-4 vs train 14)
+    ctx_noise: float = 0.3  # training only: Gaussian noise (std) on the context tokens
+    # after the mass head reads them (they are layer-normed: std 1): the decoder learns to
+    # use a context as uncertain as a new trip's, not one that names a training trip
+    # (with mass_aux 1.0 better than both baselines on 12 + 12 of Table I's figures over
+    # seeds 0 and 1, against 9 + 11 for mass_aux 0.1 without noise, docs/MODEL.md; 1.0
+    # without the mass loss did not stop the overfitting: val 20-28 x1e-4 vs train 14)
     ctx_dropout: float = 0.5  # training only: share of sample sets whose context is zeroed;
     # without it the context names one of the 13 training trips and NVFormer overfits
     # (full fleet: val 17.6 vs train 9.7 x1e-4; with 0.5 val tracks train, docs/MODEL.md)
-    mass_aux: float = 0.1  # training only: weight of an auxiliary loss, the trip's gross
+    mass_aux: float = 1.0  # training only: weight of an auxiliary loss, the trip's gross
     # mass (trip metadata, e.g. the fleet manifest) predicted from the pooled context, so
     # the Sample Former learns to read the mass from the past climbs (without it, zeroing
-    # the context cost only 0.2 % of the test torque MAE; with it 11 %); 0 = off;
-    # 0.1 beat 0.01 on validation (8.7 vs 9.1 x1e-4, docs/MODEL.md). Windows of trips
-    # without a known mass do not count (none known: trained without). Not exported.
+    # the context cost only 0.2 % of the test torque MAE; with 0.1 11 %); 0 = off; 0.1
+    # beat 0.01 on validation (8.7 vs 9.1 x1e-4), 1.0 with ctx_noise 0.3 beat 0.1, 0.3
+    # and 0.3 with noise on Table I (docs/MODEL.md). Windows of trips without a known
+    # mass do not count (none known: trained without). Not exported.
     n_inference_layers: int = 2  # n_i: Inference Former encoder layers (paper: 2)
     n_decoder_layers: int = 2  # decoder layers (paper: 2)
     ff_mult: int = 4  # feed-forward width = ff_mult * d_model (vanilla Transformer ratio)

@@ -17,7 +17,8 @@ the seed moves the figures by more than the models differ (docs/MODEL.md), so on
 cannot settle the comparison. ``--ablate-context`` adds a row "nvformer, no context":
 NVFormer with its Sample Former output zeroed, i.e. what the context is worth. An
 NVFormer trained with the auxiliary mass loss (``mass_aux``) also gets a line with the
-RMSE of its context's gross-mass estimate (windows of trips with a known mass).
+RMSE and mean error of its context's gross-mass estimate (windows of trips with a known
+mass), and the RMSE on its own training trips (how far the context names those trips).
 """
 
 from __future__ import annotations
@@ -40,19 +41,23 @@ from models.dataset import DatasetConfig, WindowSet, load_windows
 log = logging.getLogger(__name__)
 FIGURES = ("torque_mae", "torque_mse", "speed_mae", "speed_mse", "fuel_mae", "fuel_mse")
 NO_CONTEXT = "nvformer, no context"  # the ablation row (``evaluate(ablate_context=True)``)
-MASS_ROW = "nvformer, context mass"  # {"rmse_t", "windows"}: the mass_aux head's estimate
+# the mass_aux head's estimate: {"rmse_t", "bias_t" (mean error), "windows", and
+# "train_rmse_t": the same on the training trips (near 0: the context names those trips)}
+MASS_ROW = "nvformer, context mass"
 Results = dict[str, dict[str, dict[str, float]]]  # {split: {kind: {figure: value}}}
 
 
 @torch.no_grad()
 def predict_windows(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: int = 512,
-                    zero_context: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                    zero_context: bool = False, model: torch.nn.Module | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """(prediction, truth), both (len(idx), l_f, 3) T, S, f in physical units.
 
     ``zero_context``: NVFormer with its Sample Former output replaced by zeros (what it
     learnt for the sets whose context was dropped in training): the context ablation.
+    ``model``: ``ckpt.build().eval()`` when already built (else built here).
     """
-    model = ckpt.build().eval()
+    model = ckpt.build().eval() if model is None else model
     norm = ckpt.norm
     preds, truth = [], []
     for k in range(0, idx.size, batch):
@@ -95,13 +100,14 @@ def _dataset_config(ckpt: Checkpoint) -> DatasetConfig:
 
 
 @torch.no_grad()
-def context_mass_rmse(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: int = 512
-                      ) -> dict[str, float] | None:
+def context_mass_rmse(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: int = 512,
+                      model: torch.nn.Module | None = None) -> dict[str, float] | None:
     """RMSE [t] of the context's gross-mass estimate (an NVFormer with a mass head), over
-    the windows of ``idx`` whose trip has a known mass; None without head or masses."""
+    the windows of ``idx`` whose trip has a known mass; None without head or masses.
+    ``model`` as in :func:`predict_windows`."""
     from models.train import mass_stats, trip_masses
 
-    model = ckpt.build().eval()
+    model = ckpt.build().eval() if model is None else model
     if getattr(model, "mass_head", None) is None:
         return None
     truth = trip_masses(ws)[ws.trip_index[idx]]
@@ -116,7 +122,8 @@ def context_mass_rmse(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: i
         ctx = model.context(torch.from_numpy(ckpt.norm.normalize(samples)))
         est.append(model.mass(ctx).numpy().astype(np.float64) * std + mean)
     err = np.concatenate(est) - truth
-    return {"rmse_t": float(np.sqrt(np.mean(err**2))) / 1e3, "windows": float(idx.size)}
+    return {"rmse_t": float(np.sqrt(np.mean(err**2))) / 1e3,
+            "bias_t": float(np.mean(err)) / 1e3, "windows": float(idx.size)}
 
 
 def evaluate(models_dir: Path, data: Path, stride: int | None = None,
@@ -146,16 +153,20 @@ def evaluate(models_dir: Path, data: Path, stride: int | None = None,
             raise ModelError(
                 f"{path}: trained on data set {want}, --data gives {ws.digest()} (other data)"
             )
+        model = ckpt.build().eval()  # once per checkpoint, for every split and figure
+        fit = (context_mass_rmse(ckpt, ws, ws.indices("train"), model=model)
+               if kind == "nvformer" else None)  # the mass on the trips it learnt from
         for split in results:
             idx = ws.indices(split)
             if idx.size:
-                results[split][kind] = figures(*predict_windows(ckpt, ws, idx))
+                results[split][kind] = figures(*predict_windows(ckpt, ws, idx, model=model))
                 if ablate_context and kind == "nvformer":
                     results[split][NO_CONTEXT] = figures(
-                        *predict_windows(ckpt, ws, idx, zero_context=True))
-                mass = context_mass_rmse(ckpt, ws, idx) if kind == "nvformer" else None
-                if mass is not None:
-                    results[split][MASS_ROW] = mass
+                        *predict_windows(ckpt, ws, idx, zero_context=True, model=model))
+                mass = (context_mass_rmse(ckpt, ws, idx, model=model)
+                        if kind == "nvformer" else None)
+                if mass is not None and fit is not None:
+                    results[split][MASS_ROW] = {**mass, "train_rmse_t": fit["rmse_t"]}
     return results
 
 
@@ -205,8 +216,9 @@ def format_table(results: Results, title: str = "") -> str:
             lines.append(f"nvformer better than both baselines on {wins} of 6 figures")
         if MASS_ROW in rows:
             m = rows[MASS_ROW]
-            lines.append(f"nvformer context's gross-mass estimate: RMSE {m['rmse_t']:.2f} t "
-                         f"({int(m['windows'])} windows)")
+            lines.append(f"nvformer context's gross-mass estimate: RMSE {m['rmse_t']:.2f} t, "
+                         f"mean error {m['bias_t']:+.2f} t ({int(m['windows'])} windows); "
+                         f"on its training trips RMSE {m['train_rmse_t']:.2f} t")
         lines.append("")
     return "\n".join(lines)
 

@@ -74,7 +74,12 @@ def test_evaluate_table(trained, window_file) -> None:  # noqa: F811
             figs = results[split][kind]
             assert all(np.isfinite(v) and v >= 0 for v in figs.values())
             assert figs["torque_mse"] >= figs["torque_mae"] ** 2 - 1e-9  # Jensen
-        assert results[split][MASS_ROW]["rmse_t"] > 0
+        mass = results[split][MASS_ROW]
+        assert mass["rmse_t"] > 0 and abs(mass["bias_t"]) <= mass["rmse_t"]
+        assert mass["train_rmse_t"] > 0
+    # the training trips' figure is the same for both splits (one model, one train split)
+    assert results["test"][MASS_ROW]["train_rmse_t"] == results["holdout"][MASS_ROW][
+        "train_rmse_t"]
     text = format_table(results)
     assert "held-out truck" in text and "nvformer" in text
     assert text.count("gross-mass estimate: RMSE") == 2
@@ -284,7 +289,7 @@ def test_mass_aux_teaches_the_context_the_trip_mass(windows, tmp_path) -> None: 
     """With the auxiliary mass loss the pooled context predicts each trip's gross mass."""
     from models.train import mass_stats, trip_masses
 
-    cfg = tiny_config("nvformer", mass_aux=1.0)
+    cfg = tiny_config("nvformer", mass_aux=1.0, ctx_noise=0.0)  # the mass loss alone
     s = train("nvformer", windows, tmp_path / "nv", quick_train_config(epochs=12), cfg,
               progress=False)
     assert s["epochs_run"] == 12
@@ -307,8 +312,11 @@ def test_mass_aux_teaches_the_context_the_trip_mass(windows, tmp_path) -> None: 
     m = context_mass_rmse(ckpt, windows, idx)  # (tiny data: 1 test trip, so the train split)
     assert m is not None and m["windows"] == idx.size
     assert m["rmse_t"] == pytest.approx(rmse * std / 1e3, rel=1e-4)
-    text = format_table({"test": {MASS_ROW: m}, "holdout": {}})
-    assert f"RMSE {m['rmse_t']:.2f} t" in text
+    bias = float(np.mean(pred.numpy() - truth)) * std / 1e3
+    assert m["bias_t"] == pytest.approx(bias, rel=1e-3, abs=1e-6)
+    text = format_table({"test": {MASS_ROW: {**m, "train_rmse_t": 0.125}}, "holdout": {}})
+    assert f"RMSE {m['rmse_t']:.2f} t, mean error {m['bias_t']:+.2f} t" in text
+    assert "on its training trips RMSE 0.12 t" in text
 
 
 def test_no_mass_row_without_a_mass_head(trained, windows) -> None:  # noqa: F811
