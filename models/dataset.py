@@ -295,6 +295,17 @@ def fleet_trips(fleet_dir: Path) -> Iterable[Trip]:
         yield Trip(str(entry["name"]), f"truck{entry['truck_id']}", prims, info)
 
 
+def _gross_mass(name: str, info: dict[str, Any]) -> float | None:
+    """``gross_mass_kg`` of a log's trips.json entry: None if absent, else a mass > 0 [kg]."""
+    m = info.get("gross_mass_kg")
+    if m is None:
+        return None
+    if isinstance(m, bool) or not isinstance(m, int | float) or not 0 < m < 1e6:
+        raise InputFormatError(f"trips.json: {name}: gross_mass_kg must be a mass in kg "
+                               f"(a number > 0), got {m!r}")
+    return float(m)
+
+
 def trips_from_logs(paths: Sequence[Path], meta: dict[str, dict[str, Any]] | None = None,
                     roads: dict[str, Any] | None = None) -> list[Trip]:
     """Recorded logs through the gateway's streaming decode + accumulator path.
@@ -313,6 +324,7 @@ def trips_from_logs(paths: Sequence[Path], meta: dict[str, dict[str, Any]] | Non
     meta = meta or {}
     for path in paths:
         info = meta.get(path.name, {})
+        mass = _gross_mass(path.name, info)  # checked before the (long) decode
         road = (roads or {}).get(path.name)
         if road is not None:
             pass
@@ -326,9 +338,9 @@ def trips_from_logs(paths: Sequence[Path], meta: dict[str, dict[str, Any]] | Non
         for msg in decode_recording(path, decoder):
             prims.extend(acc.update(msg.t, decoder.state))
         arrays = PrimitiveArrays.from_primitives(prims)
-        extra = {"source": "log"}
-        if isinstance(info.get("gross_mass_kg"), int | float):
-            extra["gross_mass_kg"] = float(info["gross_mass_kg"])
+        extra: dict[str, Any] = {"source": "log"}
+        if mass is not None:
+            extra["gross_mass_kg"] = mass
         trips.append(Trip(path.stem, str(info.get("truck", path.stem)), arrays, extra))
     return trips
 

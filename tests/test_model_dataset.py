@@ -128,3 +128,14 @@ def test_cold_start_windows_exist() -> None:
     assert len(ws) > 0
     first = ws.sample_sets[ws.set_index[0]]
     assert np.isfinite(first).all()
+
+
+@pytest.mark.parametrize("bad", [-30_000, 0, "30000", True, float("nan"), 3e7])
+def test_a_bad_gross_mass_in_trips_json_is_a_clear_error(tmp_path: Path, bad: object) -> None:
+    """Checked before the log is decoded; absent is fine (the trip has no mass target)."""
+    from models.dataset import trips_from_logs
+
+    log = tmp_path / "a.log"
+    log.write_text("")  # never read: the metadata is checked first
+    with pytest.raises(InputFormatError, match=r"a\.log: gross_mass_kg must be a mass"):
+        trips_from_logs([log], meta={"a.log": {"gross_mass_kg": bad}})

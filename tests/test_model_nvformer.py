@@ -226,20 +226,19 @@ def test_shared_encoder_option_reuses_the_inference_encoder() -> None:
 
 
 @pytest.mark.parametrize("masked", [False, True])
-def test_fused_attention_core_equals_the_general_path(masked: bool) -> None:
-    """What the exported MultiHeadAttention node stands for is the module's own math."""
-    from models.layers import Attention, _FusedAttention
+def test_fused_attention_wiring_equals_the_general_path(masked: bool) -> None:
+    """The export path (``_fused``: k/v split, the mask as a (1, h, Lq, Lk) bias) gives the
+    module's own output; that onnxruntime's node computes the same is the export parity
+    test's job (tests/test_export_model.py)."""
+    from models.layers import Attention
 
     torch.manual_seed(0)
     att = Attention(16, 4, 0.0).eval()
     x = torch.rand(5, 6, 16)
     mask = causal_mask(6) if masked else None
     with torch.no_grad():
-        general = att(x, x, mask)
-        k, v = att.kv(x).chunk(2, dim=-1)
-        bias = None if mask is None else mask.expand(1, 4, 6, 6)
-        fused = att.out(_FusedAttention.apply(att.q(x), k, v, bias, 4, att.scale))
-    torch.testing.assert_close(fused, general, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(att._fused(x, x, mask), att(x, x, mask),
+                                   rtol=1e-5, atol=1e-6)
 
 
 def test_row_linear_equals_the_linear() -> None:

@@ -26,11 +26,22 @@ def _fail(x: int) -> int:
 
 
 def test_sigterm_raises_inside_and_old_handler_comes_back() -> None:
-    before = signal.getsignal(signal.SIGTERM)
-    with pytest.raises(Terminated), sigterm_as_interrupt():
-        os.kill(os.getpid(), signal.SIGTERM)
-        time.sleep(5)  # the handler runs between bytecodes: never reached
-    assert signal.getsignal(signal.SIGTERM) is before
+    seen: list[int] = []
+
+    def outer(signum: int, frame: object) -> None:  # stands in for the default (exit)
+        seen.append(signum)
+
+    previous = signal.signal(signal.SIGTERM, outer)
+    try:
+        with pytest.raises(Terminated), sigterm_as_interrupt():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1)  # the handler runs between bytecodes: never reached
+        assert signal.getsignal(signal.SIGTERM) is outer and not seen
+        os.kill(os.getpid(), signal.SIGTERM)  # outside: the old handler again
+        time.sleep(0.01)
+        assert seen == [signal.SIGTERM]
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @pytest.mark.parametrize("method", ["fork", "spawn"])
