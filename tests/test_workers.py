@@ -75,7 +75,9 @@ def test_sigterm_to_the_parent_stops_the_workers(tmp_path: Path, method: str) ->
         from replay.workers import Terminated, pool_results
 
         def work(i):
-            print("worker", os.getpid(), flush=True)
+            # one write(2) of under PIPE_BUF bytes: the two workers' lines cannot
+            # interleave (print makes one write per argument when unbuffered)
+            os.write(1, f"worker {{os.getpid()}}\\n".encode())
             time.sleep(60)
             return i
 
@@ -96,7 +98,9 @@ def test_sigterm_to_the_parent_stops_the_workers(tmp_path: Path, method: str) ->
         while len(pids) < 2:  # both workers have started a task
             line = proc.stdout.readline()
             assert line, "parent exited before its workers started"
-            pids.append(int(line.split()[1]))
+            word, _, pid = line.partition(" ")
+            assert word == "worker" and pid.strip().isdigit(), f"unexpected line {line!r}"
+            pids.append(int(pid))
         proc.send_signal(signal.SIGTERM)
         rest, _ = proc.communicate(timeout=30)
     finally:
