@@ -290,20 +290,39 @@ def fleet_trips(fleet_dir: Path) -> Iterable[Trip]:
     for entry, arrays in fleet.iter_trips(fleet_dir):
         prims = accumulate_arrays(**fleet.accumulator_rows(arrays),
                                   road=fleet.road_slope_fn(arrays))
-        info = {"gross_mass_kg": entry.get("gross_mass_kg"), "route": entry.get("route"),
-                "source": "fleet"}
-        yield Trip(str(entry["name"]), f"truck{entry['truck_id']}", prims, info)
+        name = str(entry["name"])
+        info = {"gross_mass_kg": gross_mass(f"{fleet_dir}: manifest: {name}", entry),
+                "route": entry.get("route"), "source": "fleet"}
+        yield Trip(name, f"truck{entry['truck_id']}", prims, info)
 
 
-def _gross_mass(name: str, info: dict[str, Any]) -> float | None:
-    """``gross_mass_kg`` of a log's trips.json entry: None if absent, else a mass > 0 [kg]."""
+def gross_mass(where: str, info: dict[str, Any]) -> float | None:
+    """``info["gross_mass_kg"]`` (a fleet manifest entry, a trips.json entry, a window
+    set's trip): None if absent, else a mass > 0 [kg]; anything else is an error."""
     m = info.get("gross_mass_kg")
     if m is None:
         return None
     if isinstance(m, bool) or not isinstance(m, int | float) or not 0 < m < 1e6:
-        raise InputFormatError(f"trips.json: {name}: gross_mass_kg must be a mass in kg "
+        raise InputFormatError(f"{where}: gross_mass_kg must be a mass in kg "
                                f"(a number > 0), got {m!r}")
     return float(m)
+
+
+def trip_masses(ws: WindowSet) -> np.ndarray:
+    """Gross mass [kg] per trip of ``ws`` (float32, NaN where the trip metadata has none)."""
+    masses = [gross_mass(f"trip {t.get('name', k)}", t) for k, t in enumerate(ws.trips)]
+    return np.array([np.nan if m is None else m for m in masses], np.float32)
+
+
+def mass_stats(ws: WindowSet, train_idx: np.ndarray) -> tuple[float, float]:
+    """Mean and std [kg] of the training windows' gross mass (the scale of NVFormer's
+    auxiliary mass target, ``mass_aux``)."""
+    m = trip_masses(ws)[ws.trip_index[train_idx]]
+    m = m[np.isfinite(m)]
+    if m.size == 0:
+        raise InputFormatError("mass_aux > 0 needs the trips' gross mass (gross_mass_kg in the "
+                               "fleet manifest or trips.json); no training trip has one")
+    return float(m.mean()), float(max(m.std(), 1.0))
 
 
 def trips_from_logs(paths: Sequence[Path], meta: dict[str, dict[str, Any]] | None = None,
@@ -324,7 +343,7 @@ def trips_from_logs(paths: Sequence[Path], meta: dict[str, dict[str, Any]] | Non
     meta = meta or {}
     for path in paths:
         info = meta.get(path.name, {})
-        mass = _gross_mass(path.name, info)  # checked before the (long) decode
+        mass = gross_mass(f"trips.json: {path.name}", info)  # before the (long) decode
         road = (roads or {}).get(path.name)
         if road is not None:
             pass

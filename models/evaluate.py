@@ -36,7 +36,7 @@ from gateway.errors import ModelError
 from gateway.predict import PRED_IDX
 from models.checkpoint import Checkpoint, load_checkpoint
 from models.config import MODEL_KINDS, context_tokens
-from models.dataset import DatasetConfig, WindowSet, load_windows
+from models.dataset import DatasetConfig, WindowSet, load_windows, mass_stats, trip_masses
 
 log = logging.getLogger(__name__)
 FIGURES = ("torque_mae", "torque_mse", "speed_mae", "speed_mse", "fuel_mae", "fuel_mse")
@@ -105,8 +105,6 @@ def context_mass_rmse(ckpt: Checkpoint, ws: WindowSet, idx: np.ndarray, batch: i
     """RMSE [t] of the context's gross-mass estimate (an NVFormer with a mass head), over
     the windows of ``idx`` whose trip has a known mass; None without head or masses.
     ``model`` as in :func:`predict_windows`."""
-    from models.train import mass_stats, trip_masses
-
     model = ckpt.build().eval() if model is None else model
     if getattr(model, "mass_head", None) is None:
         return None

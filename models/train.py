@@ -36,7 +36,14 @@ from gateway.predict import Normalization
 from models.baselines import build_model
 from models.checkpoint import Checkpoint, save_checkpoint
 from models.config import ModelConfig, TrainConfig, config_for
-from models.dataset import DatasetConfig, WindowSet, fit_normalization_arrays, load_windows
+from models.dataset import (
+    DatasetConfig,
+    WindowSet,
+    fit_normalization_arrays,
+    load_windows,
+    mass_stats,
+    trip_masses,
+)
 from models.train_args import add_arguments
 
 log = logging.getLogger(__name__)
@@ -98,26 +105,6 @@ class TensorWindows:
         future = self.points[s[:, None] + self.ar_f]
         uniq, inverse = torch.unique(self.set_index[idx], return_inverse=True)
         return self.sets[uniq], inverse, latest, future[..., :3], future[..., 3:]
-
-
-def trip_masses(ws: WindowSet) -> np.ndarray:
-    """Gross mass [kg] per trip of ``ws`` (float32, NaN where the trip metadata has none)."""
-    out = np.full(len(ws.trips), np.nan, np.float32)
-    for k, trip in enumerate(ws.trips):
-        m = trip.get("gross_mass_kg")
-        if isinstance(m, int | float) and math.isfinite(m) and m > 0:
-            out[k] = m
-    return out
-
-
-def mass_stats(ws: WindowSet, train_idx: np.ndarray) -> tuple[float, float]:
-    """Mean and std [kg] of the training windows' gross mass (the auxiliary target's scale)."""
-    m = trip_masses(ws)[ws.trip_index[train_idx]]
-    m = m[np.isfinite(m)]
-    if m.size == 0:
-        raise InputFormatError("mass_aux > 0 needs the trips' gross mass (gross_mass_kg in the "
-                               "fleet manifest or trips.json); no training trip has one")
-    return float(m.mean()), float(max(m.std(), 1.0))
 
 
 def lr_at(step: int, steps_per_epoch: int, cfg: TrainConfig, lr: float,
@@ -207,17 +194,17 @@ def train(
         train_idx = np.sort(
             np.random.default_rng(tcfg.seed).choice(train_idx, tcfg.max_train_windows, False)
         )
+    mass_aux = float(getattr(cfg, "mass_aux", 0.0))  # NVFormer only (baselines: 0)
     mass_scale: tuple[float, float] | None = None  # (mean, std) kg: the auxiliary target
-    if getattr(cfg, "mass_aux", 0.0) > 0:
+    if mass_aux > 0:
         try:
             mass_scale = mass_stats(ws, train_idx)
         except InputFormatError as e:
             log.warning("%s: training without the auxiliary mass loss (the checkpoint "
                         "records mass_aux 0)", e)
-            cfg = replace(cfg, mass_aux=0.0)
+            cfg, mass_aux = replace(cfg, mass_aux=0.0), 0.0
     norm = Normalization(*fit_normalization_arrays(ws.train_points()))
     data = TensorWindows(ws, norm, device)
-    mass_aux = float(getattr(cfg, "mass_aux", 0.0)) if mass_scale is not None else 0.0
     torch.manual_seed(tcfg.seed)  # identical initial weights on every rank
     model = build_model(cfg).to(device)
     net: nn.Module = model

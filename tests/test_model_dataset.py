@@ -139,3 +139,21 @@ def test_a_bad_gross_mass_in_trips_json_is_a_clear_error(tmp_path: Path, bad: ob
     log.write_text("")  # never read: the metadata is checked first
     with pytest.raises(InputFormatError, match=r"a\.log: gross_mass_kg must be a mass"):
         trips_from_logs([log], meta={"a.log": {"gross_mass_kg": bad}})
+
+
+def test_trip_masses_of_a_window_set(windows: WindowSet) -> None:  # noqa: F811
+    """Per trip in kg; a trip without a mass is NaN; a corrupt one (e.g. an edited window
+    cache) is the same clear error as in a manifest or trips.json."""
+    from dataclasses import replace
+
+    from models.dataset import trip_masses
+
+    masses = trip_masses(windows)
+    assert masses.shape == (len(windows.trips),)
+    assert masses[0] == np.float32(windows.trips[0]["gross_mass_kg"])
+    trips = [dict(t) for t in windows.trips]
+    del trips[0]["gross_mass_kg"]
+    assert np.isnan(trip_masses(replace(windows, trips=trips))[0])
+    trips[1]["gross_mass_kg"] = -1.0
+    with pytest.raises(InputFormatError, match=rf"trip {trips[1]['name']}: gross_mass_kg"):
+        trip_masses(replace(windows, trips=trips))

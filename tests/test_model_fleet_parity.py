@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gateway.errors import InputFormatError
+
 pytest.importorskip("replay.fleet")
 
 from models.dataset import (
@@ -78,3 +80,20 @@ def test_fleet_directory_loads_and_caches(fleet_dir: Path) -> None:
     assert len(ws) > 0 and ws.trips[0]["truck"] == "truck0"
     assert list(fleet_dir.glob(".npc-windows-*.npz"))
     assert load_windows(fleet_dir, cfg).digest() == ws.digest()
+
+
+def test_the_manifest_gross_mass_is_checked(fleet_dir: Path, tmp_path: Path) -> None:
+    """The fleet manifest's mass reaches the trip (the mass loss's target); a bad one is
+    a clear error naming the trip, not a trip silently trained without its mass."""
+    import json
+    import shutil
+
+    (fast,) = trips_from_fleet(fleet_dir)
+    assert fast.info["gross_mass_kg"] == 30_000.0
+    manifest = json.loads((fleet_dir / fleet.MANIFEST).read_text())
+    manifest["trips"][0]["gross_mass_kg"] = "30 t"
+    (tmp_path / fleet.MANIFEST).write_text(json.dumps(manifest))
+    shutil.copy(fleet_dir / "trip_00.npz", tmp_path)
+    name = manifest["trips"][0]["name"]
+    with pytest.raises(InputFormatError, match=rf"manifest: {name}: gross_mass_kg must be"):
+        trips_from_fleet(tmp_path)

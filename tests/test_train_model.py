@@ -287,7 +287,7 @@ def test_weight_average_checkpoint_is_what_was_validated(windows, tmp_path) -> N
 
 def test_mass_aux_teaches_the_context_the_trip_mass(windows, tmp_path) -> None:  # noqa: F811
     """With the auxiliary mass loss the pooled context predicts each trip's gross mass."""
-    from models.train import mass_stats, trip_masses
+    from models.dataset import mass_stats, trip_masses
 
     cfg = tiny_config("nvformer", mass_aux=1.0, ctx_noise=0.0)  # the mass loss alone
     s = train("nvformer", windows, tmp_path / "nv", quick_train_config(epochs=12), cfg,
@@ -335,7 +335,7 @@ def test_mass_aux_without_trip_masses_trains_without_it(windows, tmp_path, caplo
     """Logs with no known masses: a warning, and the checkpoint says mass_aux 0 (no head)."""
     from dataclasses import replace
 
-    from models.train import mass_stats, trip_masses
+    from models.dataset import mass_stats, trip_masses
 
     assert np.isfinite(trip_masses(windows)).all()
     blind = replace(windows, trips=[{k: v for k, v in t.items() if k != "gross_mass_kg"}
