@@ -2,28 +2,56 @@
 
 A pool's workers must stop with their parent: Ctrl-C on a terminal reaches the whole
 process group, but a SIGTERM to the parent alone (a job scheduler, ``kill``, a CI
-timeout) would otherwise end the parent without unwinding its ``with Pool`` block and
-leave the workers running their simulations. :func:`pool_results` turns SIGTERM into
-:class:`Terminated` (a ``KeyboardInterrupt``) while the pool runs, so the pool is
-terminated and the command exits as if interrupted.
+timeout) would otherwise end the parent without unwinding and leave the workers running
+their simulations. :func:`pool_results` turns SIGTERM into :class:`Terminated` (a
+``KeyboardInterrupt``) while the pool runs, so the workers are stopped and the command
+exits as if interrupted.
+
+Why not ``multiprocessing.Pool``: its workers share one task queue and one result queue,
+each guarded by a lock shared between processes. ``Pool.terminate`` kills workers that
+may hold one of those locks, and then joins its handler threads, which wait for that lock
+forever (a hang seen in CI, reproduced here under load in fewer than 300 runs). A worker
+that dies (out of memory, a segfault) also hangs ``Pool``. Here every worker has its own
+pipe to the parent and nothing is shared, so stopping or losing a worker cannot block
+anyone: a lost worker is a :class:`WorkerDied` error naming its exit code and its item.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import pickle
 import signal
 import threading
+import traceback
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from multiprocessing.context import BaseContext
+from multiprocessing.process import BaseProcess
 from types import FrameType
-from typing import TypeVar
+from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
 R = TypeVar("R")
 
+STOP_TIMEOUT_S = 5.0  # a worker asked to stop gets this long before it is killed
+
 
 class Terminated(KeyboardInterrupt):
     """SIGTERM arrived while a worker pool was running."""
+
+
+class WorkerDied(RuntimeError):
+    """A worker process ended without returning its item's result."""
+
+
+class RemoteTraceback(Exception):
+    """The traceback of an exception raised in a worker (the ``__cause__`` of the
+    exception re-raised in the parent)."""
+
+    def __str__(self) -> str:
+        return f'\n"""\n{self.args[0]}"""'
 
 
 def _raise_terminated(signum: int, frame: FrameType | None) -> None:
@@ -45,15 +73,185 @@ def sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
+# --- the worker side -------------------------------------------------------------------
+
+
+def _portable(exc: BaseException) -> BaseException:
+    """``exc`` if it survives pickling, else a RuntimeError that says what it was."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc} (not picklable)")
+    return exc
+
+
+def _worker_main(conn: Connection, func: Callable[[Any], Any]) -> None:
+    """Run ``func`` on each ``(index, item)`` received until ``None`` or the parent's end
+    closes. Replies ``(index, True, result)`` or ``(index, False, (exc, traceback))``."""
+    # a forked worker inherits the parent's handlers: SIGTERM must end it at once (not
+    # raise Terminated here), and Ctrl-C is the parent's to handle (it stops the workers)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})  # blocked by _start
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return  # the parent is gone
+        if task is None:
+            return
+        index, item = task
+        try:
+            reply: tuple[int, bool, Any] = (index, True, func(item))
+        except Exception as exc:
+            reply = (index, False, (_portable(exc), traceback.format_exc()))
+        try:
+            conn.send(reply)  # pickles first: a failure here has sent nothing
+        except (BrokenPipeError, EOFError):
+            return
+        except Exception as exc:  # the result does not pickle
+            err = RuntimeError(f"the result of item {index} cannot be sent: {exc}")
+            try:
+                conn.send((index, False, (err, traceback.format_exc())))
+            except OSError:
+                return
+
+
+# --- the parent side -------------------------------------------------------------------
+
+
+@dataclass
+class _Worker:
+    process: BaseProcess
+    conn: Connection
+    index: int = -1  # the item it is working on; -1 when idle
+    done: int = 0  # items finished
+
+
+class _Pool(Generic[T, R]):
+    """Up to ``jobs`` workers, started as items need them, each fed one item at a time."""
+
+    def __init__(self, ctx: BaseContext, func: Callable[[T], R], jobs: int,
+                 maxtasksperchild: int | None) -> None:
+        if jobs < 1:
+            raise ValueError(f"jobs must be at least 1, got {jobs}")
+        if maxtasksperchild is not None and maxtasksperchild < 1:
+            raise ValueError(f"maxtasksperchild must be at least 1, got {maxtasksperchild}")
+        self.ctx, self.func, self.jobs, self.max_tasks = ctx, func, jobs, maxtasksperchild
+        self.workers: list[_Worker] = []
+
+    def _start(self) -> _Worker:
+        parent, child = self.ctx.Pipe(duplex=True)
+        process = self.ctx.Process(target=_worker_main, args=(child, self.func),
+                                   daemon=True, name=f"npc-worker-{len(self.workers)}")
+        # SIGTERM stays blocked from before the fork until the worker has reset its
+        # handler: one sent in between waits, then ends the worker (not as Terminated)
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+        try:
+            process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        child.close()  # the worker holds its end; EOF here when it exits
+        worker = _Worker(process, parent)
+        self.workers.append(worker)
+        return worker
+
+    def _retire(self, worker: _Worker) -> None:
+        """Ask an idle worker to exit and forget it (it exits on its own)."""
+        with suppress(OSError):
+            worker.conn.send(None)
+        worker.conn.close()
+        worker.process.join(STOP_TIMEOUT_S)
+        if worker.process.is_alive():
+            worker.process.kill()
+            worker.process.join()
+        self.workers.remove(worker)
+
+    def _give(self, worker: _Worker, index: int, item: T) -> None:
+        worker.index = index
+        try:
+            worker.conn.send((index, item))
+        except (BrokenPipeError, ConnectionResetError):
+            raise self._died(worker, item) from None
+
+    def imap_unordered(self, items: Iterable[T]) -> Iterator[R]:
+        todo = enumerate(items)
+        pending: dict[int, T] = {}  # items handed out, by index (for error messages)
+
+        def feed(worker: _Worker | None) -> None:
+            """Hand the next item to ``worker`` (or a new one); retire it if spent."""
+            if worker is not None and self.max_tasks is not None \
+                    and worker.done >= self.max_tasks:
+                self._retire(worker)
+                worker = None
+            nxt = next(todo, None)
+            if nxt is None:
+                if worker is not None:
+                    self._retire(worker)
+                return
+            if worker is None:
+                worker = self._start()
+            pending[nxt[0]] = nxt[1]
+            self._give(worker, *nxt)
+
+        for _ in range(self.jobs):
+            feed(None)
+        while pending:
+            busy = {w.conn: w for w in self.workers if w.index >= 0}
+            by_sentinel = {w.process.sentinel: w for w in busy.values()}
+            ready = wait([*busy, *by_sentinel])
+            conns = [busy[r] for r in ready if r in busy]
+            dead = [by_sentinel[r] for r in ready if r in by_sentinel]
+            for worker in conns + [w for w in dead if w not in conns]:
+                try:  # a dead worker's end is closed (EOF), unless a child of its holds it
+                    if worker not in conns and not worker.conn.poll(0):
+                        raise EOFError
+                    index, ok, value = worker.conn.recv()
+                except (EOFError, OSError):
+                    raise self._died(worker, pending.get(worker.index)) from None
+                del pending[index]
+                worker.index, worker.done = -1, worker.done + 1
+                feed(worker)  # before yielding: the worker runs while the caller does
+                if not ok:
+                    exc, tb = value
+                    raise exc from RemoteTraceback(tb)
+                yield value
+
+    @staticmethod
+    def _died(worker: _Worker, item: object) -> WorkerDied:
+        worker.process.join(STOP_TIMEOUT_S)
+        return WorkerDied(f"worker pid {worker.process.pid} exited with code "
+                          f"{worker.process.exitcode} while working on item "
+                          f"{worker.index} ({item!r:.200})")
+
+    def stop(self) -> None:
+        """Stop every worker: SIGTERM, then SIGKILL after :data:`STOP_TIMEOUT_S`."""
+        for worker in self.workers:
+            if worker.process.is_alive():
+                worker.process.terminate()
+        for worker in self.workers:
+            worker.process.join(STOP_TIMEOUT_S)
+            if worker.process.is_alive():
+                worker.process.kill()
+                worker.process.join()
+            worker.conn.close()
+        self.workers.clear()
+
+
 def pool_results(func: Callable[[T], R], items: Iterable[T], jobs: int,
                  start_method: str = "spawn", maxtasksperchild: int | None = None
                  ) -> Iterator[R]:
-    """``func`` over ``items`` in ``jobs`` worker processes, results in completion order.
+    """``func`` over ``items`` in up to ``jobs`` worker processes, results in completion
+    order. A worker is replaced after ``maxtasksperchild`` items (to return its memory).
 
-    The workers are terminated when the caller stops iterating, when anything raises
-    (a worker's exception is re-raised here), and on SIGTERM to this process.
+    The workers are stopped when the caller stops iterating, when anything raises (a
+    worker's exception is re-raised here, with its traceback as ``__cause__``), and on
+    SIGTERM to this process. A worker that dies raises :class:`WorkerDied`.
     """
+    pool: _Pool[T, R] = _Pool(multiprocessing.get_context(start_method), func, jobs,
+                              maxtasksperchild)
     with sigterm_as_interrupt():
-        ctx = multiprocessing.get_context(start_method)
-        with ctx.Pool(jobs, maxtasksperchild=maxtasksperchild) as pool:
-            yield from pool.imap_unordered(func, items)
+        try:
+            yield from pool.imap_unordered(items)
+        finally:
+            pool.stop()

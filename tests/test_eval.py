@@ -241,3 +241,15 @@ def test_an_impossible_approach_is_an_error_row() -> None:
     for a in (-1.0, 50_000.0):
         row = ev.run_one(ev.RunSpec("cc", "flat", 21.0, 0, distance_m=200.0, approach_m=a))
         assert row["status"] == "error" and "approach" in row["detail"]
+
+
+def test_worker_processes_give_the_serial_results(tmp_path, capsys) -> None:
+    """--jobs 2 runs in spawned workers (replay.workers) and must change nothing."""
+    docs = []
+    for jobs in ("1", "2"):
+        rc = main(["eval", "--scenarios", "flat", "--speeds", "21,22", "--distance", "400",
+                   "--approach", "0", "--jobs", jobs, "--methods", "cc,pcc", "--json",
+                   "--no-progress", "--no-plots", "--out", str(tmp_path / jobs)])
+        assert rc == 0
+        docs.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1]))
+    assert docs[0]["methods"] == docs[1]["methods"]

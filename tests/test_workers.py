@@ -2,17 +2,25 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from replay.workers import Terminated, pool_results, sigterm_as_interrupt
+from replay.workers import (
+    RemoteTraceback,
+    Terminated,
+    WorkerDied,
+    pool_results,
+    sigterm_as_interrupt,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,9 +58,84 @@ def test_pool_results_returns_every_result(method: str) -> None:
         x * x for x in range(7)]
 
 
-def test_a_worker_error_reaches_the_caller() -> None:
-    with pytest.raises(ValueError, match="bad item"):
-        list(pool_results(_fail, range(3), 2, start_method="fork"))
+def _pool_workers() -> list[str]:
+    """This process's live pool workers (other tests' children do not count)."""
+    return [p.name for p in multiprocessing.active_children()
+            if p.name.startswith("npc-worker")]
+
+
+def _pid(x: int) -> int:
+    return os.getpid()
+
+
+def _exit_on_one(x: int) -> int:
+    if x == 1:
+        os._exit(3)
+    return x
+
+
+def _lock(x: int) -> object:
+    return threading.Lock()
+
+
+def _fail_with_a_lock(x: int) -> int:
+    raise ValueError(threading.Lock())
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_a_worker_error_reaches_the_caller(method: str, capfd: pytest.CaptureFixture[str]
+                                           ) -> None:
+    with pytest.raises(ValueError, match="bad item") as err:
+        list(pool_results(_fail, range(3), 2, start_method=method))
+    assert isinstance(err.value.__cause__, RemoteTraceback)
+    assert "in _fail" in str(err.value.__cause__)  # the worker's own traceback
+    assert _pool_workers() == []  # the other worker was stopped
+    assert "Traceback" not in capfd.readouterr().err  # and said nothing when stopped
+
+
+def test_stopping_on_errors_never_hangs() -> None:
+    # multiprocessing.Pool hung here about once in 300 runs under load (CI saw it): its
+    # terminate() killed a worker holding a shared queue lock, then waited for the lock
+    for _ in range(100):
+        with pytest.raises(ValueError):
+            list(pool_results(_fail, range(3), 2, start_method="fork"))
+    assert _pool_workers() == []
+
+
+def test_stopping_early_stops_the_workers() -> None:
+    results = pool_results(_square, range(100), 2, start_method="fork")
+    assert next(results) in {x * x for x in range(100)}
+    assert len(_pool_workers()) == 2
+    results.close()
+    assert _pool_workers() == []
+
+
+def test_a_worker_that_dies_is_an_error_not_a_hang() -> None:
+    with pytest.raises(WorkerDied, match=r"exited with code 3 while working on item 1 \(1\)"):
+        list(pool_results(_exit_on_one, range(4), 2, start_method="fork"))
+    assert _pool_workers() == []
+
+
+def test_workers_are_replaced_after_maxtasksperchild() -> None:
+    pids = list(pool_results(_pid, range(7), 1, start_method="fork", maxtasksperchild=2))
+    assert sorted(pids.count(p) for p in set(pids)) == [1, 2, 2, 2]
+    assert _pool_workers() == []
+
+
+def test_what_cannot_be_pickled_is_a_clear_error() -> None:
+    with pytest.raises(RuntimeError, match="the result of item 0 cannot be sent"):
+        list(pool_results(_lock, range(1), 1, start_method="fork"))
+    with pytest.raises(RuntimeError, match=r"ValueError: .*lock.* \(not picklable\)"):
+        list(pool_results(_fail_with_a_lock, range(1), 1, start_method="fork"))
+
+
+def test_no_items_and_bad_arguments() -> None:
+    assert list(pool_results(_square, [], 2)) == []
+    assert _pool_workers() == []
+    with pytest.raises(ValueError, match="jobs must be at least 1, got 0"):
+        list(pool_results(_square, range(3), 0))
+    with pytest.raises(ValueError, match="maxtasksperchild must be at least 1, got 0"):
+        list(pool_results(_square, range(3), 2, maxtasksperchild=0))
 
 
 def _alive(pid: int) -> bool:
