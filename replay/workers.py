@@ -87,7 +87,7 @@ def _portable(exc: BaseException) -> BaseException:
 
 def _worker_main(conn: Connection, func: Callable[[Any], Any]) -> None:
     """Run ``func`` on each ``(index, item)`` received until ``None`` or the parent's end
-    closes. Replies ``(index, True, result)`` or ``(index, False, (exc, traceback))``."""
+    closes. Replies ``(True, result)`` or ``(False, (exception, traceback text))``."""
     # a forked worker inherits the parent's handlers: SIGTERM must end it at once (not
     # raise Terminated here), and Ctrl-C is the parent's to handle (it stops the workers)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -102,9 +102,9 @@ def _worker_main(conn: Connection, func: Callable[[Any], Any]) -> None:
             return
         index, item = task
         try:
-            reply: tuple[int, bool, Any] = (index, True, func(item))
+            reply: tuple[bool, Any] = (True, func(item))
         except Exception as exc:
-            reply = (index, False, (_portable(exc), traceback.format_exc()))
+            reply = (False, (_portable(exc), traceback.format_exc()))
         try:
             conn.send(reply)  # pickles first: a failure here has sent nothing
         except (BrokenPipeError, EOFError):
@@ -112,7 +112,7 @@ def _worker_main(conn: Connection, func: Callable[[Any], Any]) -> None:
         except Exception as exc:  # the result does not pickle
             err = RuntimeError(f"the result of item {index} cannot be sent: {exc}")
             try:
-                conn.send((index, False, (err, traceback.format_exc())))
+                conn.send((False, (err, traceback.format_exc())))
             except OSError:
                 return
 
@@ -125,7 +125,16 @@ class _Worker:
     process: BaseProcess
     conn: Connection
     index: int = -1  # the item it is working on; -1 when idle
+    item: object = None  # that item (for the error if the worker dies)
     done: int = 0  # items finished
+
+
+def _end(process: BaseProcess) -> None:
+    """Wait :data:`STOP_TIMEOUT_S` for ``process`` to exit, then kill it."""
+    process.join(STOP_TIMEOUT_S)
+    if process.is_alive():
+        process.kill()
+        process.join()
 
 
 class _Pool(Generic[T, R]):
@@ -157,72 +166,59 @@ class _Pool(Generic[T, R]):
         return worker
 
     def _retire(self, worker: _Worker) -> None:
-        """Ask an idle worker to exit and forget it (it exits on its own)."""
+        """Ask an idle worker to exit, and forget it."""
         with suppress(OSError):
             worker.conn.send(None)
         worker.conn.close()
-        worker.process.join(STOP_TIMEOUT_S)
-        if worker.process.is_alive():
-            worker.process.kill()
-            worker.process.join()
+        _end(worker.process)
         self.workers.remove(worker)
 
-    def _give(self, worker: _Worker, index: int, item: T) -> None:
-        worker.index = index
+    def _feed(self, worker: _Worker | None, todo: Iterator[tuple[int, T]]) -> None:
+        """Hand the next item to ``worker`` (None or spent: a new one); retire it when
+        there is none left or it has done ``maxtasksperchild`` items."""
+        if worker is not None and self.max_tasks is not None and worker.done >= self.max_tasks:
+            self._retire(worker)
+            worker = None
+        nxt = next(todo, None)
+        if nxt is None:
+            if worker is not None:
+                self._retire(worker)
+            return
+        worker = self._start() if worker is None else worker
+        worker.index, worker.item = nxt
         try:
-            worker.conn.send((index, item))
+            worker.conn.send(nxt)
         except (BrokenPipeError, ConnectionResetError):
-            raise self._died(worker, item) from None
+            raise self._died(worker) from None
+
+    @staticmethod
+    def _died(worker: _Worker) -> WorkerDied:
+        worker.process.join(STOP_TIMEOUT_S)
+        return WorkerDied(f"worker pid {worker.process.pid} exited with code "
+                          f"{worker.process.exitcode} while working on item "
+                          f"{worker.index} ({worker.item!r:.200})")
 
     def imap_unordered(self, items: Iterable[T]) -> Iterator[R]:
         todo = enumerate(items)
-        pending: dict[int, T] = {}  # items handed out, by index (for error messages)
-
-        def feed(worker: _Worker | None) -> None:
-            """Hand the next item to ``worker`` (or a new one); retire it if spent."""
-            if worker is not None and self.max_tasks is not None \
-                    and worker.done >= self.max_tasks:
-                self._retire(worker)
-                worker = None
-            nxt = next(todo, None)
-            if nxt is None:
-                if worker is not None:
-                    self._retire(worker)
-                return
-            if worker is None:
-                worker = self._start()
-            pending[nxt[0]] = nxt[1]
-            self._give(worker, *nxt)
-
         for _ in range(self.jobs):
-            feed(None)
-        while pending:
-            busy = {w.conn: w for w in self.workers if w.index >= 0}
-            by_sentinel = {w.process.sentinel: w for w in busy.values()}
-            ready = wait([*busy, *by_sentinel])
-            conns = [busy[r] for r in ready if r in busy]
-            dead = [by_sentinel[r] for r in ready if r in by_sentinel]
-            for worker in conns + [w for w in dead if w not in conns]:
-                try:  # a dead worker's end is closed (EOF), unless a child of its holds it
-                    if worker not in conns and not worker.conn.poll(0):
+            self._feed(None, todo)
+        while busy := [w for w in self.workers if w.index >= 0]:
+            ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy]))
+            for worker in busy:
+                if worker.conn not in ready and worker.process.sentinel not in ready:
+                    continue
+                try:  # a dead worker's end reads as EOF, unless a child of its holds it
+                    if not worker.conn.poll(0):
                         raise EOFError
-                    index, ok, value = worker.conn.recv()
+                    ok, value = worker.conn.recv()
                 except (EOFError, OSError):
-                    raise self._died(worker, pending.get(worker.index)) from None
-                del pending[index]
-                worker.index, worker.done = -1, worker.done + 1
-                feed(worker)  # before yielding: the worker runs while the caller does
+                    raise self._died(worker) from None
+                worker.index, worker.item, worker.done = -1, None, worker.done + 1
+                self._feed(worker, todo)  # before yielding: it works while the caller does
                 if not ok:
                     exc, tb = value
                     raise exc from RemoteTraceback(tb)
                 yield value
-
-    @staticmethod
-    def _died(worker: _Worker, item: object) -> WorkerDied:
-        worker.process.join(STOP_TIMEOUT_S)
-        return WorkerDied(f"worker pid {worker.process.pid} exited with code "
-                          f"{worker.process.exitcode} while working on item "
-                          f"{worker.index} ({item!r:.200})")
 
     def stop(self) -> None:
         """Stop every worker: SIGTERM, then SIGKILL after :data:`STOP_TIMEOUT_S`."""
@@ -230,10 +226,7 @@ class _Pool(Generic[T, R]):
             if worker.process.is_alive():
                 worker.process.terminate()
         for worker in self.workers:
-            worker.process.join(STOP_TIMEOUT_S)
-            if worker.process.is_alive():
-                worker.process.kill()
-                worker.process.join()
+            _end(worker.process)
             worker.conn.close()
         self.workers.clear()
 
