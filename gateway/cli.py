@@ -1,38 +1,37 @@
 """The ``npc`` console script.
 
-Subcommands are registered by the module that owns them: every module listed in
-``COMMAND_MODULES`` exposes ``register(subparsers)`` and adds its own parsers, with
-``set_defaults(func=handler)``. Handlers take the parsed namespace and return an exit
-code. Heavy imports (torch, onnxruntime, matplotlib) stay inside handlers so that
-``npc --help`` is fast and ``npc decode`` works without the training extras.
+Subcommands are plugins, found the way python-can finds its interfaces and log formats:
+every module named in the entry point group ``npc.commands`` (``pyproject.toml``) exposes
+``register(subparsers)`` and adds its own parsers, with ``set_defaults(func=handler)``.
+So the gateway package never imports ``replay`` or ``models``: their commands register
+themselves. Handlers take the parsed namespace and return an exit code. Heavy imports
+(torch, onnxruntime, matplotlib) stay inside handlers so that ``npc --help`` is fast and
+``npc decode`` works without the training extras.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import sys
 from collections.abc import Sequence
+from importlib.metadata import EntryPoint, entry_points
 
 from gateway import __version__
 from gateway.errors import NpcError
 
 log = logging.getLogger("npc")
 
-# Owners of subcommands, in help order. A module that is not present in this
-# checkout (optional part) is skipped; any other import error is a real bug.
-COMMAND_MODULES: tuple[str, ...] = (
-    "gateway.decode_cli",
-    "gateway.bench_cli",
-    "replay.cli",
-    "replay.sim_cli",
-    "gateway.plan_cli",
-    "models.cli",
-    "gateway.runtime_cli",
-    "replay.eval_cli",
-    "replay.demo_cli",
-)
+COMMAND_PLUGINS = "npc.commands"
+
+
+def command_plugins() -> list[EntryPoint]:
+    """The installed command modules, by entry point name (the help lists them so)."""
+    found = sorted(entry_points(group=COMMAND_PLUGINS), key=lambda ep: ep.name)
+    if not found:
+        raise NpcError(f"no npc commands are installed (entry point group {COMMAND_PLUGINS!r} "
+                       "is empty): install the package, e.g. `pip install -e .`")
+    return found
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,11 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
         "-v", "--verbose", action="count", default=0, help="more log output (repeatable)"
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    for plugin in command_plugins():
         try:
-            module = importlib.import_module(name)
+            module = plugin.load()
         except ModuleNotFoundError as exc:
-            if exc.name == name:
+            if exc.name == plugin.value:  # an optional part absent from this installation
                 continue
             raise
         module.register(sub)

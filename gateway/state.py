@@ -1,6 +1,6 @@
 """Vehicle state: the one-way contract between decoding and everything after it.
 
-``frames -> VehicleState`` is done by ``gateway.decode`` (the J1939 decoder updates the
+``frames -> VehicleState`` is done by ``gateway.j1939.decode`` (the J1939 decoder updates the
 state in place as frames arrive); the accumulator, supervisor and controller only read
 it. Every value is in SI-ish physical units, ``None`` when missing (never sent, N/A or
 error), and carries the time and source address it came from. Freshness is per message

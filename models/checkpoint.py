@@ -20,7 +20,7 @@ from torch import nn
 
 from gateway import __version__
 from gateway.errors import ModelError
-from gateway.predict import Normalization
+from gateway.plan.predict import Normalization
 from models.baselines import build_model
 from models.config import ModelConfig, config_from_dict
 

@@ -1,8 +1,8 @@
 """Training windows from trip data, built with the gateway's own pipeline code.
 
 Every trip goes through the same code the truck runs: decoded-signal series ->
-``gateway.accumulate.accumulate_arrays`` (the batch twin of ``DistanceAccumulator``) ->
-50 m primitives; the sample primitives come from ``gateway.sampling.sample_primitives``
+``gateway.plan.accumulate.accumulate_arrays`` (the batch twin of ``DistanceAccumulator``) ->
+50 m primitives; the sample primitives come from ``gateway.plan.sampling.sample_primitives``
 at the online sampler's refresh points (``last_refresh_point``), exactly the set the
 truck's ``PastSampler`` would hold at that distance. One window at trip distance
 ``s_now`` (the end of the latest data):
@@ -17,9 +17,9 @@ every ``stride`` points. Trips are split 7:1.5:1.5 by trip (never by window), an
 whole truck is held out as a generalisation test. Storage is compact (``WindowSet``):
 the points once, windows as start indices, sample sets deduplicated; cached as .npz.
 
-Inputs: the fleet fast path (``replay.fleet``'s manifest + per-trip .npz, when that
+Inputs: the fleet fast path (``replay.truck.fleet``'s manifest + per-trip .npz, when that
 module is present) or any recorded log (.mcap, candump, asc, blf, ...) through
-``replay.replay.decode_recording`` + ``gateway.decode.FrameDecoder`` +
+``replay.mcap.replay.decode_recording`` + ``gateway.j1939.decode.FrameDecoder`` +
 ``DistanceAccumulator``, the gateway's own streaming path.
 """
 
@@ -35,12 +35,12 @@ from typing import Any
 
 import numpy as np
 
-from gateway.accumulate import PrimitiveArrays
 from gateway.errors import InputFormatError
 from gateway.features import DS, L_F, L_H, M, P
-from gateway.sampling import InsufficientHistory, SamplerConfig, last_refresh_point
-from gateway.sampling import sample_primitives as gateway_sample_primitives
-from gateway.store import History
+from gateway.plan.accumulate import PrimitiveArrays
+from gateway.plan.sampling import InsufficientHistory, SamplerConfig, last_refresh_point
+from gateway.plan.sampling import sample_primitives as gateway_sample_primitives
+from gateway.plan.store import History
 
 log = logging.getLogger(__name__)
 SPLITS: tuple[str, ...] = ("train", "val", "test", "holdout")
@@ -277,15 +277,15 @@ def assign_splits(trips: Sequence[tuple[str, str]], cfg: DatasetConfig) -> dict[
 
 # -- trip sources -----------------------------------------------------------------------
 def trips_from_fleet(fleet_dir: Path) -> list[Trip]:
-    """The fleet fast path (``replay.fleet``): decoded-signal series per trip."""
+    """The fleet fast path (``replay.truck.fleet``): decoded-signal series per trip."""
     return list(fleet_trips(fleet_dir))
 
 
 def fleet_trips(fleet_dir: Path) -> Iterable[Trip]:
     """Each trip's bus-rate series -> accumulator rows -> ``accumulate_arrays`` (with the
     trip's road slope), i.e. what the streaming accumulator gives on the decoded bus."""
-    from gateway.accumulate import accumulate_arrays
-    from replay import fleet
+    from gateway.plan.accumulate import accumulate_arrays
+    from replay.truck import fleet
 
     for entry, arrays in fleet.iter_trips(fleet_dir):
         prims = accumulate_arrays(**fleet.accumulator_rows(arrays),
@@ -330,14 +330,14 @@ def trips_from_logs(paths: Sequence[Path], meta: dict[str, dict[str, Any]] | Non
     """Recorded logs through the gateway's streaming decode + accumulator path.
 
     ``meta[log name]`` may give ``truck``, ``route`` (a CSV altitude profile, see
-    ``gateway.road.Route.from_csv``, starting at the trip start) and ``gross_mass_kg``
+    ``gateway.plan.road.Route.from_csv``, starting at the trip start) and ``gross_mass_kg``
     (the target of NVFormer's auxiliary mass loss, ``mass_aux``); ``roads[log name]`` a
     slope function of trip distance instead of the route. Without either, theta is 0.
     """
-    from gateway.accumulate import DistanceAccumulator
-    from gateway.decode import FrameDecoder
-    from gateway.road import Route
-    from replay.replay import decode_recording
+    from gateway.j1939.decode import FrameDecoder
+    from gateway.plan.accumulate import DistanceAccumulator
+    from gateway.plan.road import Route
+    from replay.mcap.replay import decode_recording
 
     trips = []
     meta = meta or {}

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from gateway.errors import ModelError
-from gateway.predict import PRED_IDX
+from gateway.plan.predict import PRED_IDX
 from models.checkpoint import Checkpoint, load_checkpoint
 from models.config import MODEL_KINDS, context_tokens
 from models.dataset import DatasetConfig, WindowSet, load_windows, mass_stats, trip_masses
@@ -222,7 +222,7 @@ def format_table(results: Results, title: str = "") -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gateway.predict import default_model_dir
+    from gateway.plan.predict import default_model_dir
 
     dirs = args.models or [default_model_dir().parent]
     cache: dict[str, WindowSet] = {}

@@ -3,8 +3,8 @@
 NVFormer: ``context.onnx`` (Sample Former, once per sample refresh), ``step.onnx``
 (Inference Former + decoder, every 50 m, dynamic candidate axis n, latest encoded once)
 and ``full.onnx`` (unsplit, every input batch n: the naive reference for benchmarks).
-Baselines: ``step.onnx`` only. Every file carries the metadata ``gateway.predict``
-validates (see ``gateway.predict.REQUIRED_METADATA``). Graphs are exported in eval mode
+Baselines: ``step.onnx`` only. Every file carries the metadata ``gateway.plan.predict``
+validates (see ``gateway.plan.predict.REQUIRED_METADATA``). Graphs are exported in eval mode
 (dropout off) with the TorchScript-based exporter (``dynamo=False``) at opset 17.
 """
 
@@ -24,7 +24,7 @@ from torch import nn
 
 from gateway.errors import ModelError
 from gateway.features import DS, FEATURES
-from gateway.predict import FORMAT, GRAPH_FILES
+from gateway.plan.predict import FORMAT, GRAPH_FILES
 from models.checkpoint import Checkpoint, load_checkpoint
 from models.config import context_tokens
 

@@ -1,7 +1,7 @@
 """Step-graph latency sweep over embedding sizes: ``python -m models.latency``.
 
 For each d_model, exports an untrained NVFormer (latency does not depend on the
-weights) and times ``gateway.predict`` at n candidates, split (cached context + shared
+weights) and times ``gateway.plan.predict`` at n candidates, split (cached context + shared
 step) and naive (unsplit ``full.onnx``, every input tiled to n), interleaved so that load
 from other processes hits both alike. Two clocks:
 
@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from gateway.features import L_F, L_H, M, P
-from gateway.predict import Normalization, load_predictor
+from gateway.plan.predict import Normalization, load_predictor
 from models.baselines import build_model
 from models.checkpoint import Checkpoint
 from models.config import config_for

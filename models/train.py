@@ -32,7 +32,7 @@ from torch import nn
 
 from gateway.errors import ConfigError, InputFormatError, NpcError
 from gateway.features import I_F, I_S, I_T
-from gateway.predict import Normalization
+from gateway.plan.predict import Normalization
 from models.baselines import build_model
 from models.checkpoint import Checkpoint, save_checkpoint
 from models.config import ModelConfig, TrainConfig, config_for

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from gateway.predict import Normalization
+from gateway.plan.predict import Normalization
 from models.baselines import build_model
 from models.checkpoint import Checkpoint
 from models.config import TrainConfig, config_for

@@ -1,17 +1,17 @@
 """TEST FIXTURE: a tiny synthetic trip generator for the model tests.
 
-Not the virtual truck (that is ``replay.truck``/``replay.fleet``): a few lines of
+Not the virtual truck (that is ``replay.truck``/``replay.truck.fleet``): a few lines of
 longitudinal physics at 10 Hz, enough for torque, engine speed and fuel to depend on
 speed, acceleration, slope and the trip's mass, so that a model can learn something and
 the sample primitives carry information (the mass) the latest data alone barely does.
-The output goes through the real ``gateway.accumulate.accumulate_arrays``.
+The output goes through the real ``gateway.plan.accumulate.accumulate_arrays``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from gateway.accumulate import PrimitiveArrays, accumulate_arrays
+from gateway.plan.accumulate import PrimitiveArrays, accumulate_arrays
 from models.dataset import Trip
 
 G = 9.81

@@ -77,8 +77,8 @@ def vecto_long_haul(vecto_dir: Path, mass_kg: float) -> dict[str, float]:
 
 def plant_speed(distance_m: float = 50000.0) -> dict[str, float]:
     """A human driver on 50 km of seeded hilly terrain: the fleet fast path's speed."""
-    from replay.roads import generate_terrain  # the road helper's generator
     from replay.truck.driver import Driver, DriverProfile
+    from replay.truck.roads import generate_terrain  # the road helper's generator
 
     road = generate_terrain(distance_m + 5000.0, seed=3)
     params = TruckParams.default(30000.0).vary(1)

@@ -2,7 +2,7 @@
 
 :class:`EngineDemand` is what the engine control resolved this step from the driver /
 cruise demand and an optional TSC1 override (the arbitration between TSC1 requesters,
-their priority against the driver, and the TSC1 timeout live in ``replay.ecus``).
+their priority against the driver, and the TSC1 timeout live in ``replay.truck.ecus.nodes``).
 :meth:`Engine.resolve` turns it into a target brake torque (speed governor, torque
 limit, fuel cut at zero demand) and the J1939 engine torque mode (SPN 899);
 :meth:`Engine.deliver` applies the first-order torque build-up, the full-load and drag

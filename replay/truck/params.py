@@ -271,12 +271,6 @@ class TruckParams:
         truck = load_truck_json(Path(path))
         return truck if mass_kg is None else truck.with_gross_mass(mass_kg)
 
-    @staticmethod
-    def from_vecto(path: str | Path, mass_kg: float | None = None) -> TruckParams:
-        from replay.truck.vecto import load_vecto_truck
-
-        return load_vecto_truck(Path(path), mass_kg=mass_kg)
-
     def to_dict(self) -> dict[str, Any]:
         return _params_to_dict(self)
 

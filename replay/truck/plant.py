@@ -1,15 +1,16 @@
 """The virtual truck's plant: engine + clutch + AMT + driveline + vehicle on a road.
 
-Public API (stable; ``replay.ecus``, ``replay.sim_cli`` and ``replay.fleet`` build on it)::
+Public API (stable; ``replay.truck.ecus.nodes``, ``replay.truck.cli`` and
+``replay.truck.fleet`` build on it)::
 
-    params = TruckParams.default(mass_kg=40000)      # or TruckParams.from_vecto(dir, mass)
+    params = TruckParams.default(mass_kg=40000)      # or vecto.load_vecto_truck(dir, mass)
     plant = Plant(params, road, v0=0.0, s0=0.0)      # road: slope_at(s), altitude_at(s), length
     state = plant.step(dt, EngineDemand.cruise(35.0), brake=0.0, retarder=0.0)
     state = plant.step(dt, 40.0)                     # a float is an accelerator-pedal demand %
 
 ``step`` advances the plant by ``dt`` seconds and returns a new :class:`PlantState`
 (the state at the end of the step). ``EngineDemand`` carries the driver / cruise
-demand and a TSC1 override that already won arbitration (see ``replay.ecus``); the
+demand and a TSC1 override that already won arbitration (see ``replay.truck.ecus.nodes``); the
 engine resolves it (:meth:`replay.truck.engine.Engine.resolve`). Physics per step:
 torque build-up (first order), fuel cut on zero demand (motoring on the drag curve),
 idle governor with the clutch open, clutch slip at launch, traction interruption while
@@ -55,7 +56,7 @@ V_START = 2.0  # [m/s] below this, with the clutch open, the AMT preselects the 
 
 
 class Road(Protocol):
-    """What the plant needs from a road (``replay.roads.RoadProfile`` is one)."""
+    """What the plant needs from a road (``replay.truck.roads.RoadProfile`` is one)."""
 
     @property
     def length(self) -> float: ...

@@ -3,7 +3,7 @@
 ``simulate(params, road, controller, distance_m, dt=0.1)`` runs the scalar plant in a
 tight loop (no bus, no frames) and returns a :class:`Trace` of the plant state at
 every step. This is what the acceptance figures and the fleet generator use; the bus
-path (``replay.ecus``) steps the same :class:`~replay.truck.plant.Plant`.
+path (``replay.truck.ecus.nodes``) steps the same :class:`~replay.truck.plant.Plant`.
 """
 
 from __future__ import annotations

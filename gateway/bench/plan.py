@@ -1,0 +1,153 @@
+"""Time one whole 50 m planning step (past sampler, future sampler, predictor, optimizer).
+
+``npc bench plan --candidates N [--model DIR] [--json]``: with the shipped (or given)
+ONNX model when it loads, otherwise the physics test double -- the output's
+``predictor`` field says which ("test-double" is not a model figure). The history is a
+synthetic 110 km trip in a full ``PrimitiveStore`` on a rolling route, as on the road.
+``p50_ms``/``p99_ms`` are for a regular step (sample primitives cached, as between
+refreshes); ``refresh_ms`` is one step that also re-selects the sample primitives.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from gateway.errors import ConfigError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--candidates", type=int, default=400,
+                        help="candidate futures per step (rounded to a square x^2)")
+    parser.add_argument("--model", default=None,
+                        help="model directory (default: the shipped model if present)")
+    parser.add_argument("--test-double", action="store_true",
+                        help="use the physics test double even if a model is present")
+    parser.add_argument("--iterations", type=int, default=200, help="timed steps")
+    parser.add_argument("--warmup", type=int, default=10, help="untimed steps first")
+    parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    parser.add_argument("--naive-iterations", type=int, default=30,
+                        help="timed steps of the unsplit model (for speedup_vs_naive)")
+
+
+def _model_dir(args: argparse.Namespace) -> Any:
+    from gateway.plan.predict import default_model_dir
+
+    return args.model or default_model_dir()
+
+
+def _predictor(args: argparse.Namespace) -> tuple[Any, str]:
+    from gateway.plan.testing import PhysicsTestDoublePredictor
+
+    if args.test_double:
+        return PhysicsTestDoublePredictor(), "test-double"
+    try:
+        from gateway.plan.predict import load_predictor
+    except ImportError:  # pragma: no cover - the model part is optional
+        if args.model:
+            raise
+        return PhysicsTestDoublePredictor(), "test-double"
+    model_dir = _model_dir(args)
+    if args.model is None and not (model_dir / "step.onnx").is_file():
+        return PhysicsTestDoublePredictor(), "test-double"
+    pred = load_predictor(model_dir, threads=args.threads)  # ModelError when unusable
+    info = getattr(pred, "info", None)
+    kind = getattr(info, "kind", "model")
+    version = getattr(info, "version", "")
+    return pred, f"onnx:{kind}" + (f" {version}" if version else "")
+
+
+def _percentile(ms: np.ndarray, q: float) -> float:
+    return float(np.percentile(ms, q)) if ms.size else math.nan
+
+
+def run(args: argparse.Namespace) -> dict[str, float | int | str]:
+    from gateway.plan.accumulate import Primitive
+    from gateway.plan.futures import FutureConfig
+    from gateway.plan.planner import Planner
+    from gateway.plan.road import Route, RouteTracker
+    from gateway.plan.sampling import latest_window, sample_primitives
+    from gateway.plan.store import PrimitiveStore
+    from gateway.plan.testing import synthetic_history
+
+    if args.candidates < 1 or args.iterations < 1 or args.warmup < 0:
+        raise ConfigError("bench plan: --candidates and --iterations must be >= 1, "
+                          "--warmup >= 0")
+    x = max(1, round(math.sqrt(args.candidates)))
+    predictor, name = _predictor(args)
+    store = PrimitiveStore()
+    hist = synthetic_history(store.capacity)
+    for k, row in enumerate(hist):
+        store.append(Primitive(50.0 * (k + 1), 2.3 * k, *map(float, row), True))
+    s_now = float(store.s_last or 0.0)
+    s_route = np.arange(0.0, s_now + 20_000.0, 50.0)
+    route = Route.from_arrays(s_route, 300.0 + 25.0 * np.sin(s_route / 1400.0)
+                              + 6.0 * np.sin(s_route / 380.0))
+    planner = Planner(predictor, RouteTracker(route), futures=FutureConfig(x=x))
+    v_now = 22.0
+
+    t0 = time.perf_counter()
+    planner.plan(0.0, store, v_now, s_now=s_now)  # first step: selects sample primitives
+    refresh_ms = (time.perf_counter() - t0) * 1e3
+    for _ in range(args.warmup):
+        planner.plan(0.0, store, v_now, s_now=s_now)
+    ms = _time_steps(planner, store, v_now, s_now, args.iterations)
+
+    # where the time goes (same inputs, each part alone)
+    la = planner.route.lookahead(s_now) if planner.route is not None else None
+    assert la is not None
+    n_part = min(50, args.iterations)
+    parts: dict[str, list[float]] = {"futures": [], "predict": [], "optimize": [],
+                                     "past": []}
+    samples = planner.past.sample(store, s_now).samples
+    latest = latest_window(store, s_now)
+    for _ in range(n_part):
+        t0 = time.perf_counter()
+        fs = planner.future_sampler.sample(v_now, planner.config.v_target, la)
+        t1 = time.perf_counter()
+        pred = predictor.predict(samples, latest, fs.futures)
+        t2 = time.perf_counter()
+        planner.optimizer.optimize(0.0, fs.futures, pred, planner.config.v_target, s_now)
+        t3 = time.perf_counter()
+        sample_primitives(store, s_now)
+        t4 = time.perf_counter()
+        parts["futures"].append((t1 - t0) * 1e3)
+        parts["predict"].append((t2 - t1) * 1e3)
+        parts["optimize"].append((t3 - t2) * 1e3)
+        parts["past"].append((t4 - t3) * 1e3)
+    figures: dict[str, float | int | str] = {
+        "predictor": name,
+        "candidates": x * x,
+        "iterations": args.iterations,
+        "p50_ms": _percentile(ms, 50),
+        "p99_ms": _percentile(ms, 99),
+        "mean_ms": float(ms.mean()),
+        "max_ms": float(ms.max()),
+        "refresh_ms": refresh_ms,
+    }
+    for key, vals in parts.items():
+        figures[f"{key}_p50_ms"] = _percentile(np.array(vals), 50)
+    if name.startswith("onnx") and args.naive_iterations > 0:
+        # the baseline: the whole unsplit model on every candidate, same inputs, same run
+        from gateway.plan.predict import load_predictor
+
+        naive = load_predictor(_model_dir(args), threads=args.threads, naive=True)
+        naive_planner = Planner(naive, RouteTracker(route), futures=FutureConfig(x=x))
+        naive_planner.plan(0.0, store, v_now, s_now=s_now)
+        naive_ms = _time_steps(naive_planner, store, v_now, s_now, args.naive_iterations)
+        figures["naive_p50_ms"] = _percentile(naive_ms, 50)
+        figures["speedup_vs_naive"] = figures["naive_p50_ms"] / float(figures["p50_ms"])
+    return figures
+
+
+def _time_steps(planner: Any, store: Any, v_now: float, s_now: float, n: int) -> np.ndarray:
+    ms = np.empty(n)
+    for k in range(n):
+        t0 = time.perf_counter()
+        planner.plan(0.01 * k, store, v_now, s_now=s_now)
+        ms[k] = (time.perf_counter() - t0) * 1e3
+    return ms

@@ -1,0 +1,319 @@
+"""Safety supervisor: the last gate before any TSC1 frame leaves the gateway.
+
+``Supervisor.filter(t, state, cmd)`` is called for every 10 ms send slot and returns
+the frame to send (or ``None`` = send nothing). States:
+
+* ``DISENGAGED``: silence. Once every condition below has been clear for
+  ``reengage_after_s`` the next call engages (bumpless: rate limits start from the
+  engine's actual torque/speed).
+* ``ENGAGED``: the controller's request, clamped by ``gateway.control.limits``.
+* ``RELEASING``: ``release_frames`` (>= 1) frames with override mode 00, then silence.
+
+Disengage conditions (checked on every call, so the first release frame goes out in
+the very slot in which a condition becomes visible: well inside 100 ms at a 10 ms
+slot rate): brake pressed (or unknown, if ``require_brake_signal``), clutch pressed,
+parking brake, accelerator pushed past the plan (pedal above ``pedal_override_pct``
+with driver's demand torque above our request + margin, or pedal above
+``pedal_hard_pct``), cruise control not active (or unknown), EEC1 or CCVS1 older than
+their stale timeouts (ages from ``Value.t``), another device controlling the engine
+(EEC1 SPN 1483 not ours, not the engine's, not 0xFE/0xFF), no plan yet / plan failed /
+plan older than ``plan_timeout_s`` / plan with NaN, a NaN or missing request, the
+vehicle speed outside the window around the target. Every state change is a
+``SupervisorEvent``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+from gateway.control.limits import LimitConfig, Limits
+from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
+from gateway.plan.types import Plan
+from gateway.state import VehicleState
+
+NO_ADDRESS = (0xFE, 0xFF)
+
+
+class SupState(Enum):
+    DISENGAGED = "disengaged"
+    ENGAGED = "engaged"
+    RELEASING = "releasing"
+
+
+class Reason(Enum):
+    BRAKE = "brake"
+    BRAKE_UNKNOWN = "brake_unknown"
+    CLUTCH = "clutch"
+    PARKING_BRAKE = "parking_brake"
+    ACCEL_OVERRIDE = "accelerator_override"
+    CRUISE_OFF = "cruise_off"
+    EEC1_STALE = "eec1_stale"
+    CCVS1_STALE = "ccvs1_stale"
+    FOREIGN_CONTROLLER = "foreign_controller"
+    NO_PLAN = "no_plan"
+    PLAN_FAILED = "plan_failed"
+    PLAN_TIMEOUT = "plan_timeout"
+    PLAN_NAN = "plan_nan"
+    COMMAND_INVALID = "command_invalid"
+    CONTROLLER_RELEASE = "controller_release"
+    SPEED_WINDOW = "speed_window"
+    CONDITIONS_CLEAR = "conditions_clear"  # DISENGAGED -> ENGAGED
+    RELEASED = "released"  # RELEASING -> DISENGAGED
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorEvent:
+    t: float
+    from_state: SupState
+    to_state: SupState
+    reason: Reason
+    detail: str = ""
+
+    def as_record(self) -> dict[str, Any]:
+        return {"t": self.t, "from": self.from_state.value, "to": self.to_state.value,
+                "reason": self.reason.value, "detail": self.detail}
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorConfig:
+    own_sa: int = 0x27
+    engine_sa: int = 0x00
+    # Devices whose brief control is expected and does not disengage: the transmission
+    # takes the engine by TSC1 for every gear shift, and the engine arbitrates by priority.
+    cooperative_sas: tuple[int, ...] = (0x03,)
+    v_target: float = 22.0  # used when no plan says otherwise [m/s]
+    speed_window_mps: float = 3.0
+    min_speed_mps: float = 15.0
+    max_speed_mps: float = 25.0
+    eec1_stale_s: float = 0.1  # EEC1 is sent every 10-20 ms
+    ccvs1_stale_s: float = 0.25  # CCVS1 every 100 ms: 2.5 periods
+    plan_timeout_s: float = 5.0  # ~2 planning steps at highway speed
+    release_frames: int = 2
+    reengage_after_s: float = 2.0
+    pedal_override_pct: float = 5.0
+    pedal_hard_pct: float = 30.0
+    demand_margin_pct: float = 5.0
+    require_brake_signal: bool = True
+    require_clutch_signal: bool = False
+    events_kept: int = 10_000
+
+    def __post_init__(self) -> None:
+        if self.release_frames < 1:
+            raise ValueError("release_frames must be >= 1 (at least one mode-00 frame)")
+        if not (self.eec1_stale_s > 0 and self.ccvs1_stale_s > 0 and self.plan_timeout_s > 0
+                and self.reengage_after_s >= 0):
+            raise ValueError(f"invalid SupervisorConfig timeouts: {self}")
+
+    @staticmethod
+    def from_gateway(config: Any) -> SupervisorConfig:
+        """From ``gateway.service.config.GatewayConfig`` (identity, limits, planner sections)."""
+        lim, p = config.limits, config.planner
+        return SupervisorConfig(
+            own_sa=int(config.identity.source_address), v_target=float(p.target_speed_mps),
+            speed_window_mps=float(lim.speed_window_mps), min_speed_mps=float(
+                lim.min_speed_mps), max_speed_mps=float(lim.max_speed_mps),
+            eec1_stale_s=float(lim.stale_timeout_s),
+            ccvs1_stale_s=max(float(lim.stale_timeout_s), 0.25),
+            reengage_after_s=float(lim.reengage_after_s),
+        )
+
+
+def _num(v: float | None) -> float | None:
+    """A finite number or None (N/A, error, NaN)."""
+    return v if v is not None and math.isfinite(v) else None
+
+
+def _is(v: float | None, x: int) -> bool:
+    n = _num(v)
+    return n is not None and int(n) == x
+
+
+class Supervisor:
+    def __init__(self, config: SupervisorConfig | None = None,
+                 limits: LimitConfig | None = None,
+                 on_event: Callable[[SupervisorEvent], None] | None = None) -> None:
+        self.config = config or SupervisorConfig()
+        self.limits = Limits(limits)
+        self.on_event = on_event
+        self.state = SupState.DISENGAGED
+        self.events: deque[SupervisorEvent] = deque(maxlen=self.config.events_kept)
+        self._clear_since: float | None = None
+        self._releases_left = 0
+        self._last_t: float | None = None
+        self._ref_torque: float | None = None
+        self._ref_speed: float | None = None
+        self._sent_torque = self._sent_speed = False
+        self._plan: Plan | None = None
+        self._plan_t = -math.inf
+        self._plan_error: str | None = None
+        self.last_reasons: tuple[Reason, ...] = ()
+        self.frames_sent = 0
+
+    # -- plan status (from the planning step) -----------------------------------------
+    def on_plan(self, t: float, plan: Plan) -> None:
+        self._plan, self._plan_t, self._plan_error = plan, float(t), None
+
+    def on_plan_error(self, t: float, error: BaseException | str) -> None:
+        self._plan_error = str(error) or type(error).__name__
+        self._plan_t = float(t)
+
+    # -- the gate ---------------------------------------------------------------------
+    def conditions(self, t: float, state: VehicleState, cmd: Tsc1Command | None
+                   ) -> list[tuple[Reason, str]]:
+        """Every disengage condition active at ``t`` (empty = clear to engage)."""
+        c = self.config
+        out: list[tuple[Reason, str]] = []
+        brake = state.brake_switch.value
+        if _is(brake, 1):
+            out.append((Reason.BRAKE, ""))
+        elif c.require_brake_signal and not _is(brake, 0):
+            out.append((Reason.BRAKE_UNKNOWN, f"brake switch = {brake}"))
+        clutch = state.clutch_switch.value
+        if _is(clutch, 1) or (c.require_clutch_signal and not _is(clutch, 0)):
+            out.append((Reason.CLUTCH, f"clutch switch = {clutch}"))
+        if _is(state.parking_brake.value, 1):
+            out.append((Reason.PARKING_BRAKE, ""))
+        pedal = _num(state.accel_pedal_pct.value)
+        if pedal is not None and pedal > c.pedal_override_pct:
+            demand = _num(state.drivers_demand_torque_pct.value)
+            ours = _num(cmd.torque_pct) if cmd is not None else None
+            if pedal > c.pedal_hard_pct or demand is None or ours is None or (
+                    demand > ours + c.demand_margin_pct):
+                out.append((Reason.ACCEL_OVERRIDE, f"pedal {pedal:.1f} %, demand {demand}"))
+        if not _is(state.cruise_active.value, 1):
+            out.append((Reason.CRUISE_OFF, f"cruise = {state.cruise_active.value}"))
+        eec1_t = min(state.engine_speed_rpm.t, state.actual_torque_pct.t)
+        if (t - eec1_t > c.eec1_stale_s or _num(state.engine_speed_rpm.value) is None
+                or _num(state.actual_torque_pct.value) is None):
+            out.append((Reason.EEC1_STALE, f"age {t - eec1_t:.3f} s"))
+        ccvs1_t = min(state.wheel_speed_mps.t, state.brake_switch.t)
+        v = _num(state.wheel_speed_mps.value)
+        if t - ccvs1_t > c.ccvs1_stale_s or v is None:
+            out.append((Reason.CCVS1_STALE, f"age {t - ccvs1_t:.3f} s"))
+        ctrl = _num(state.controlling_sa.value)
+        if ctrl is not None and int(ctrl) not in (c.own_sa, c.engine_sa, *c.cooperative_sas,
+                                                  *NO_ADDRESS):
+            out.append((Reason.FOREIGN_CONTROLLER, f"SA 0x{int(ctrl):02X}"))
+        plan = self._plan
+        if self._plan_error is not None:
+            out.append((Reason.PLAN_FAILED, self._plan_error))
+        elif plan is None:
+            out.append((Reason.NO_PLAN, ""))
+        elif t - self._plan_t > c.plan_timeout_s:
+            out.append((Reason.PLAN_TIMEOUT, f"plan age {t - self._plan_t:.2f} s"))
+        elif not plan.is_finite():
+            out.append((Reason.PLAN_NAN, ""))
+        if cmd is None:
+            out.append((Reason.COMMAND_INVALID, "no request"))
+        elif cmd.mode is OverrideMode.NO_OVERRIDE:
+            out.append((Reason.CONTROLLER_RELEASE, ""))
+        elif not self._cmd_finite(cmd):
+            out.append((Reason.COMMAND_INVALID, f"{cmd}"))
+        if v is not None:
+            vt = plan.v_target if plan is not None else c.v_target
+            lo = max(c.min_speed_mps, vt - c.speed_window_mps)
+            hi = min(c.max_speed_mps, vt + c.speed_window_mps)
+            if not (lo <= v <= hi):
+                out.append((Reason.SPEED_WINDOW, f"v {v:.2f} outside [{lo:.2f}, {hi:.2f}]"))
+        return out
+
+    @staticmethod
+    def _cmd_finite(cmd: Tsc1Command) -> bool:
+        needs_t = cmd.mode in (OverrideMode.TORQUE_CONTROL, OverrideMode.SPEED_TORQUE_LIMIT)
+        needs_s = cmd.mode in (OverrideMode.SPEED_CONTROL, OverrideMode.SPEED_TORQUE_LIMIT)
+        t_ok = cmd.torque_pct is not None and math.isfinite(cmd.torque_pct)
+        s_ok = cmd.speed_rpm is not None and math.isfinite(cmd.speed_rpm)
+        return (t_ok or not needs_t) and (s_ok or not needs_s)
+
+    def filter(self, t: float, state: VehicleState, cmd: Tsc1Command | None
+               ) -> Tsc1Command | None:
+        t = float(t)
+        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
+        self._last_t = t
+        active = self.conditions(t, state, cmd)
+        self.last_reasons = tuple(r for r, _ in active)
+        if self.state is SupState.ENGAGED:
+            if active:
+                reason, detail = active[0]
+                return self._start_release(t, reason, detail)
+            assert cmd is not None
+            self._reseed(state, cmd)
+            out = self.limits.apply(cmd, self._ref_torque, self._ref_speed, dt)
+            return self._emit(out)
+        if self.state is SupState.RELEASING:
+            return self._release_frame(t)
+        if active:
+            self._clear_since = None
+            return None
+        if self._clear_since is None:
+            self._clear_since = t
+        if t - self._clear_since < self.config.reengage_after_s:
+            return None
+        self._transition(t, SupState.ENGAGED, Reason.CONDITIONS_CLEAR)
+        self._sent_torque = self._sent_speed = False
+        assert cmd is not None
+        self._reseed(state, cmd)  # bumpless: from the engine's actual torque / speed
+        return self._emit(self.limits.apply(cmd, self._ref_torque, self._ref_speed, 0.0))
+
+    def force_disengage(self, t: float, reason: Reason, detail: str = "") -> Tsc1Command | None:
+        """Start releasing now (e.g. at shutdown); returns the frame for this slot."""
+        if self.state is SupState.ENGAGED:
+            return self._start_release(float(t), reason, detail)
+        if self.state is SupState.RELEASING:
+            return self._release_frame(float(t))
+        return None
+
+    def drain_events(self) -> list[SupervisorEvent]:
+        out = list(self.events)
+        self.events.clear()
+        return out
+
+    # -- internals --------------------------------------------------------------------
+    def _reseed(self, state: VehicleState, cmd: Tsc1Command) -> None:
+        """A value the previous frame did not carry ramps from the engine's actual one."""
+        lim = self.limits
+        if cmd.mode in (OverrideMode.TORQUE_CONTROL, OverrideMode.SPEED_TORQUE_LIMIT) and \
+                not self._sent_torque:
+            tq = _num(state.actual_torque_pct.value)
+            self._ref_torque = lim.clamp_torque(tq if tq is not None else 0.0)
+        if cmd.mode in (OverrideMode.SPEED_CONTROL, OverrideMode.SPEED_TORQUE_LIMIT) and \
+                not self._sent_speed:
+            sp = _num(state.engine_speed_rpm.value)
+            self._ref_speed = lim.clamp_speed(sp) if sp is not None else None
+
+    def _emit(self, cmd: Tsc1Command) -> Tsc1Command:
+        self._sent_torque = cmd.torque_pct is not None
+        self._sent_speed = cmd.speed_rpm is not None
+        if self._sent_torque:
+            self._ref_torque = cmd.torque_pct
+        if self._sent_speed:
+            self._ref_speed = cmd.speed_rpm
+        self.frames_sent += 1
+        return cmd
+
+    def _start_release(self, t: float, reason: Reason, detail: str) -> Tsc1Command:
+        self._transition(t, SupState.RELEASING, reason, detail)
+        self._releases_left = self.config.release_frames
+        self._clear_since = None
+        return self._release_frame(t)
+
+    def _release_frame(self, t: float) -> Tsc1Command:
+        self._releases_left -= 1
+        if self._releases_left <= 0:
+            self._transition(t, SupState.DISENGAGED, Reason.RELEASED)
+            self._ref_torque = self._ref_speed = None
+            self._sent_torque = self._sent_speed = False
+        self.frames_sent += 1
+        return Tsc1Command.release()
+
+    def _transition(self, t: float, to: SupState, reason: Reason, detail: str = "") -> None:
+        ev = SupervisorEvent(t, self.state, to, reason, detail)
+        self.state = to
+        self.events.append(ev)
+        if self.on_event is not None:
+            self.on_event(ev)

@@ -1,0 +1,99 @@
+"""Fuel-saving optimizer: the cheapest candidate under C = w1 sum(f) + w2 |mean(v) - v_t|.
+
+Candidates whose future or prediction holds a NaN/inf anywhere are excluded; if none
+is left, ``PlanningError``. Ranking: cost ascending, ties broken by the smaller
+``|mean(v) - v_target|``, then by the lower candidate index (deterministic).
+
+Indifference band: cost differences smaller than ``indifference`` x the best cost are
+below what the predictor resolves (on a flat road every candidate with the right mean
+speed costs the same to within a fraction of a percent, and which one "wins" is model
+noise). Among the candidates that close to the best, the one nearest the target speed
+point by point (smallest mean ``|v_u - v_target|``) is chosen and ranked first: the
+plan leaves the target only for a saving the model can tell apart. ``indifference = 0``
+is the plain arg-min.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gateway.features import DS
+from gateway.plan.types import Plan, PlanCost, PlanningError
+
+
+@dataclass(frozen=True, slots=True)
+class OptimizerConfig:
+    w1: float = 1.0  # weight of fuel [1/L]
+    w2: float = 0.1  # weight of the mean-speed deviation [1/(m/s)]
+    # relative cost band within which the candidate nearest the target speed is preferred
+    indifference: float = 0.02
+    ds: float = DS
+
+    def __post_init__(self) -> None:
+        if not (self.w1 >= 0 and self.w2 >= 0):
+            raise ValueError(f"optimizer weights must be >= 0, got {self.w1}, {self.w2}")
+        if not 0.0 <= self.indifference < 1.0:
+            raise ValueError(f"optimizer indifference must be in [0, 1), got "
+                             f"{self.indifference}")
+
+
+class Optimizer:
+    def __init__(self, config: OptimizerConfig | None = None) -> None:
+        self.config = config or OptimizerConfig()
+
+    def costs(self, futures: np.ndarray, predictions: np.ndarray, v_target: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per candidate: total cost (NaN = excluded), fuel [L], mean v, |mean v - v_t|."""
+        fut = np.asarray(futures, dtype=np.float64)
+        pred = np.asarray(predictions, dtype=np.float64)
+        if fut.ndim != 3 or pred.ndim != 3 or fut.shape[:2] != pred.shape[:2] \
+                or pred.shape[2] < 3 or fut.shape[2] < 1:
+            raise PlanningError(f"optimizer: futures {fut.shape} and predictions "
+                                f"{pred.shape} do not match (n, l_f, 3)")
+        ok = np.all(np.isfinite(fut), axis=(1, 2)) & np.all(np.isfinite(pred), axis=(1, 2))
+        with np.errstate(invalid="ignore", over="ignore"):
+            fuel = pred[:, :, 2].sum(axis=1)
+            mean_v = fut[:, :, 0].mean(axis=1)
+            dev = np.abs(mean_v - v_target)
+            total = self.config.w1 * fuel + self.config.w2 * dev
+        ok &= np.isfinite(total)
+        total = np.where(ok, total, np.nan)
+        return total, fuel, mean_v, dev
+
+    def optimize(self, t: float, futures: np.ndarray, predictions: np.ndarray,
+                 v_target: float, s_start: float, v_start: float | None = None) -> Plan:
+        if not np.isfinite(v_target):
+            raise PlanningError(f"target speed is not finite: {v_target}")
+        total, fuel, mean_v, dev = self.costs(futures, predictions, v_target)
+        ok = np.flatnonzero(np.isfinite(total))
+        if ok.size == 0:
+            raise PlanningError(f"all {total.shape[0]} candidates are NaN/inf or none given")
+        order = np.lexsort((ok, dev[ok], total[ok]))
+        ranking = ok[order]
+        fut_all = np.asarray(futures, dtype=np.float64)
+        band = self.config.indifference * abs(float(total[ranking[0]]))
+        if band > 0.0:
+            near = ranking[total[ranking] <= total[ranking[0]] + band]
+            if near.size > 1:
+                track = np.abs(fut_all[near, :, 0] - v_target).mean(axis=1)
+                pick = int(near[int(np.argmin(track))])
+                ranking = np.concatenate(([pick], ranking[ranking != pick]))
+        best = int(ranking[0])
+        fut = fut_all[best]
+        pred = np.asarray(predictions, dtype=np.float64)[best]
+        l_f = fut.shape[0]
+        ds = self.config.ds
+        cost = PlanCost(float(total[best]), float(self.config.w1 * fuel[best]),
+                        float(self.config.w2 * dev[best]), float(fuel[best]),
+                        float(mean_v[best]))
+        v0 = float(fut[0, 0]) if v_start is None else float(v_start)
+        return Plan(
+            t=float(t), s_start=float(s_start), v_start=v0,
+            s=float(s_start) + ds * np.arange(1, l_f + 1, dtype=np.float64),
+            v=fut[:, 0].copy(), T=pred[:, 0].copy(), S=pred[:, 1].copy(),
+            f=pred[:, 2].copy(), v_target=float(v_target), index=best, cost=cost,
+            ranking=ranking, costs=total, n_candidates=int(total.shape[0]),
+            info={"n_valid": int(ok.size)},
+        )

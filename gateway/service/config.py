@@ -1,0 +1,237 @@
+"""Gateway configuration: a TOML file plus CLI overrides, validated at start.
+
+Every key has a type, a default and a reason. An invalid value fails at start with a
+``ConfigError`` naming the key and what was expected, never later mid-drive.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from gateway.errors import ConfigError
+
+
+@dataclass(frozen=True, slots=True)
+class BusConfig:
+    interface: str = "virtual"  # python-can interface; "socketcan" on a vehicle
+    channel: str = "npc0"  # "can0" on a vehicle
+    bitrate: int | None = None  # 250000 or 500000 on J1939 trucks (socketcan sets it via ip)
+    kwargs: dict[str, Any] = field(default_factory=dict)  # extra python-can bus kwargs
+
+
+@dataclass(frozen=True, slots=True)
+class IdentityConfig:
+    source_address: int = 0x27  # our preferred J1939 SA (0x27 = "management computer #1")
+    name_identity: int = 0x1234  # NAME identity number (21 bits)
+    name_manufacturer: int = 0x7FF  # NAME manufacturer code (11 bits); 0x7FF = reserved/dev
+    name_function: int = 0x1C  # NAME function (8 bits)
+    name_industry_group: int = 1  # 1 = on-highway
+    arbitrary_address_capable: bool = True  # may move to another SA when we lose a contest
+
+
+@dataclass(frozen=True, slots=True)
+class TrustSection:
+    """The [trust] section; turned into ``gateway.j1939.trust.TrustConfig`` by the core."""
+
+    engine: tuple[int, ...] = (0x00,)  # SAs trusted for EEC1/EEC2/LFE1/EC1
+    transmission: tuple[int, ...] = (0x03,)  # SAs trusted for ETC2
+    # SAs trusted for CCVS1 (0x31: the cab controller sends the brake/clutch switches)
+    vehicle_speed: tuple[int, ...] = (0x00, 0x0B, 0x17, 0x31)
+    distance: tuple[int, ...] = (0x00, 0x17, 0xEE)  # SAs trusted for VDHR
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerConfig:
+    planner: str = "npc"  # "npc" (neural) or "pcc" (physics DP baseline)
+    pcc_mass_kg: float = 40000.0  # PCC only: the mass estimate (from the ECU or the operator)
+    model_dir: str = ""  # directory with the ONNX files; empty = shipped model
+    route: str = ""  # route file (CSV s,z or s,altitude [,speed_limit]); empty = none (passive)
+    route_offset_m: float = 0.0  # route distance at the gateway's start (trip distance 0)
+    route_start_odometer_m: float = -1.0  # odometer (VDHR) at the route's start; < 0 = unused
+    target_speed_mps: float = 22.0  # user target speed [m/s]
+    w_fuel: float = 1.0  # cost weight of fuel (w1)
+    w_speed: float = 0.1  # cost weight of |mean(v) - v_target| (w2)
+    # candidates within this share of the best cost count as equally good; of those the
+    # one nearest the target speed point by point is driven (0 = the plain arg-min)
+    indifference: float = 0.02
+    x: int = 20  # candidates per anchor bound: x^2 candidate futures
+    v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
+    # plan from where the last plan said the truck should be (its speed at the present
+    # distance) while the measured speed is within this of it, so a lag becomes a tracking
+    # error the controller closes instead of the start of a new, lower plan; 0 = always
+    # from the measured speed
+    continuity_band_mps: float = 1.0
+    plan_timeout_s: float = 1.5  # a planning step taking longer than this is a failure
+    max_plan_age_s: float = 5.0  # a plan older than this disengages (~2 steps at 22 m/s)
+    # "onnx" (the model in model_dir) or "test-double" (gateway.plan.testing physics stand-in,
+    # for tests and demos without a shipped model; always reported as such)
+    predictor: str = "onnx"
+    predictor_threads: int = 1  # onnxruntime intra-op threads (leave a core to the sender)
+
+
+@dataclass(frozen=True, slots=True)
+class LimitsConfig:
+    min_speed_mps: float = 15.0  # never plan or hold below this
+    max_speed_mps: float = 25.0  # never plan or hold above this
+    speed_window_mps: float = 3.0  # allowed deviation around target before disengaging
+    max_torque_pct: float = 100.0  # upper bound of any torque request [%]
+    min_torque_pct: float = 0.0  # lower bound (0 = coast on drag, no negative request)
+    max_torque_rate_pct_per_10ms: float = 2.0  # rate limit of requested torque
+    stale_timeout_s: float = 0.1  # EEC1/CCVS1 older than this disengage
+    reengage_after_s: float = 2.0  # conditions clear for this long before re-engaging
+
+
+@dataclass(frozen=True, slots=True)
+class RecordingConfig:
+    path: str = ""  # MCAP output path or directory ("" = no recording)
+    rotate_mb: int = 512  # start a new file after this many MB
+    vehicle_id: str = "truck-0"  # stored in the recording's metadata
+
+
+@dataclass(frozen=True, slots=True)
+class RuntimeConfig:
+    sender_rt_priority: int = 50  # SCHED_FIFO priority of the 10 ms TSC1 sender (0 = off)
+    helper_rt_priority: int = 10  # the gateway's other threads (0 = off); needs CAP_SYS_NICE
+    planner_process: bool = True  # plan in a separate process (False: a thread, GIL shared)
+
+
+@dataclass(frozen=True, slots=True)
+class GatewayConfig:
+    bus: BusConfig = field(default_factory=BusConfig)
+    identity: IdentityConfig = field(default_factory=IdentityConfig)
+    trust: TrustSection = field(default_factory=TrustSection)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+
+    def validate(self) -> GatewayConfig:
+        _check(0 <= self.identity.source_address <= 253, "identity.source_address",
+               "an address 0..253", self.identity.source_address)
+        for section in ("engine", "transmission", "vehicle_speed", "distance"):
+            for sa in getattr(self.trust, section):
+                _check(0 <= sa <= 255, f"trust.{section}", "addresses 0..255", sa)
+        p, lim = self.planner, self.limits
+        _check(p.planner in ("npc", "pcc"), "planner.planner", '"npc" or "pcc"', p.planner)
+        _check(lim.min_speed_mps < lim.max_speed_mps, "limits.min_speed_mps",
+               "less than limits.max_speed_mps", lim.min_speed_mps)
+        _check(lim.min_speed_mps <= p.target_speed_mps <= lim.max_speed_mps,
+               "planner.target_speed_mps", f"{lim.min_speed_mps}..{lim.max_speed_mps} m/s",
+               p.target_speed_mps)
+        _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)
+        _check(10_000 <= p.pcc_mass_kg <= 60_000, "planner.pcc_mass_kg", "10000..60000 kg",
+               p.pcc_mass_kg)
+        _check(0 < p.v_d <= 10, "planner.v_d", "0 < v_d <= 10 m/s", p.v_d)
+        _check(0 <= p.indifference < 0.2, "planner.indifference", "0 <= x < 0.2",
+               p.indifference)
+        _check(0 <= p.continuity_band_mps <= 5, "planner.continuity_band_mps", "0..5 m/s",
+               p.continuity_band_mps)
+        _check(0 < p.plan_timeout_s <= 10, "planner.plan_timeout_s", "0 < t <= 10 s",
+               p.plan_timeout_s)
+        _check(p.plan_timeout_s < p.max_plan_age_s <= 60, "planner.max_plan_age_s",
+               "planner.plan_timeout_s < t <= 60 s", p.max_plan_age_s)
+        _check(p.predictor in ("onnx", "test-double"), "planner.predictor",
+               '"onnx" or "test-double"', p.predictor)
+        _check(1 <= p.predictor_threads <= 16, "planner.predictor_threads", "1..16",
+               p.predictor_threads)
+        _check(p.route_offset_m == p.route_offset_m, "planner.route_offset_m", "a number",
+               p.route_offset_m)
+        _check(p.w_fuel >= 0 and p.w_speed >= 0, "planner.w_fuel/w_speed", "weights >= 0",
+               (p.w_fuel, p.w_speed))
+        _check(-125 <= lim.min_torque_pct < lim.max_torque_pct <= 125, "limits.max_torque_pct",
+               "-125 <= min_torque_pct < max_torque_pct <= 125", lim.max_torque_pct)
+        _check(lim.max_torque_rate_pct_per_10ms > 0, "limits.max_torque_rate_pct_per_10ms",
+               "a positive rate", lim.max_torque_rate_pct_per_10ms)
+        _check(0 < lim.stale_timeout_s <= 1.0, "limits.stale_timeout_s", "0 < t <= 1 s",
+               lim.stale_timeout_s)
+        rt = self.runtime
+        for key in ("sender_rt_priority", "helper_rt_priority"):
+            _check(0 <= getattr(rt, key) <= 99, f"runtime.{key}", "0..99 (0 = off)",
+                   getattr(rt, key))
+        _check(rt.helper_rt_priority < rt.sender_rt_priority or rt.sender_rt_priority == 0,
+               "runtime.helper_rt_priority", "below runtime.sender_rt_priority",
+               rt.helper_rt_priority)
+        return self
+
+
+def _check(ok: bool, key: str, expected: str, got: object) -> None:
+    if not ok:
+        raise ConfigError(f"invalid configuration {key}: expected {expected}, got {got!r}")
+
+
+def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
+    known = {f.name: f for f in fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if key not in known:
+            raise ConfigError(f"unknown configuration key {name!r}: expected one of "
+                              f"{', '.join(sorted(known))}")
+        default = getattr(cls(), key)
+        if hasattr(default, "__dataclass_fields__"):
+            if not isinstance(value, dict):
+                raise ConfigError(f"invalid configuration {name}: expected a table, "
+                                  f"got {value!r}")
+            kwargs[key] = _build(type(default), value, f"{name}.")
+        else:
+            kwargs[key] = _coerce(name, default, value)
+    return cls(**kwargs)
+
+
+def _coerce(name: str, default: Any, value: Any) -> Any:
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"invalid configuration {name}: expected true/false, got {value!r}")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, list) or not all(isinstance(v, int) for v in value):
+            raise ConfigError(f"invalid configuration {name}: expected a list of integers, "
+                              f"got {value!r}")
+        return tuple(value)
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"invalid configuration {name}: expected a number, got {value!r}")
+        return float(value)
+    if isinstance(default, int) or default is None:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"invalid configuration {name}: expected an integer, "
+                              f"got {value!r}")
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"invalid configuration {name}: expected a string, got {value!r}")
+        return value
+    if isinstance(default, dict):
+        if not isinstance(value, dict):
+            raise ConfigError(f"invalid configuration {name}: expected a table, got {value!r}")
+        return dict(value)
+    raise ConfigError(f"invalid configuration {name}: unsupported value {value!r}")
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None
+                ) -> GatewayConfig:
+    """Load ``path`` (TOML) and apply dotted ``overrides`` such as {"bus.channel": "can0"}."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        except FileNotFoundError as exc:
+            raise ConfigError(f"configuration file not found: {path}") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"configuration file {path} is not valid TOML: {exc}") from exc
+    for dotted, value in (overrides or {}).items():
+        node = data
+        *parents, leaf = dotted.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return _build(GatewayConfig, data, "").validate()
+
+
+def with_target(config: GatewayConfig, target_speed_mps: float) -> GatewayConfig:
+    """A copy of ``config`` with another target speed (used by evaluations)."""
+    return replace(config, planner=replace(config.planner, target_speed_mps=target_speed_mps)
+                   ).validate()

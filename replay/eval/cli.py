@@ -1,0 +1,175 @@
+"""``npc eval`` (Table II, closed loop) and ``npc demo`` (NPC vs cruise control).
+
+``npc eval [--quick] [--json] [--out DIR] [--jobs N] [--vecto]``:
+
+Every method (PCC, CC, oracle, NPC with NVFormer / LSTM / Transformer) on the 15
+evaluation scenarios at six target speeds (``replay.eval.table2`` has the protocol). Prints a
+markdown table and writes it with ``runs.csv``, one series CSV per run, one plot per
+road and a summary plot to DIR. ``--vecto`` adds the same comparison on 10 km windows
+of the VECTO Long Haul cycle (when ``../shared/data/vecto`` is there), reported
+separately. With ``--json`` the last line is ``{"methods": {...}}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    _register_eval(sub)
+    _register_demo(sub)
+
+
+def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("eval", help="Table II: PCC, CC, oracle and NPC in the closed loop")
+    p.add_argument("--quick", action="store_true",
+                   help="a subset: 3 scenarios x 2 target speeds (CI size)")
+    p.add_argument("--json", action="store_true", help="last line: JSON summary")
+    p.add_argument("--out", type=Path, default=Path("out/eval"),
+                   help="output directory (default out/eval)")
+    p.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
+    p.add_argument("--methods", default=None,
+                   help="comma-separated subset of pcc,cc,oracle,npc_nvformer,npc_lstm,"
+                        "npc_transformer")
+    p.add_argument("--scenarios", default=None, help="comma-separated scenario names")
+    p.add_argument("--speeds", default=None, help="comma-separated target speeds [m/s]")
+    p.add_argument("--distance", type=float, default=None,
+                   help="drive only the first M metres of each road")
+    p.add_argument("--fit", choices=("auto", "linear", "quadratic"), default="auto",
+                   help="fuel-over-speed least-squares fit read at 21.5 m/s (default auto: "
+                        "quadratic with >= 5 target speeds, else linear)")
+    p.add_argument("--mass-error-pct", type=float, default=8.5,
+                   help="mean error of the PCC's mass estimate (default 8.5 %%)")
+    p.add_argument("--vecto", action="store_true",
+                   help="also the VECTO Long Haul 10 km windows (reported separately)")
+    p.add_argument("--vecto-only", action="store_true", help="only the VECTO windows")
+    p.add_argument("--vecto-dir", type=Path, default=None,
+                   help="VECTO data directory (default ../shared/data/vecto)")
+    p.add_argument("--models-dir", type=Path, default=None,
+                   help="directory with nvformer/, lstm/, transformer/ model artifacts "
+                        "(default: the shipped models/artifacts)")
+    p.add_argument("--approach", type=float, default=None, metavar="M",
+                   help="metres driven before each scenario on the truck's own cruise "
+                        "control while the gateway only listens (its trip history); not "
+                        "measured (default 12000; 0 = start the scenario cold)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="gateway configuration override for every method that drives "
+                        "through the gateway, as in npc run (e.g. planner.indifference=0); "
+                        "repeatable")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def _csv(text: str | None, conv=str) -> tuple:
+    if not text:
+        return ()
+    return tuple(conv(x.strip()) for x in text.split(",") if x.strip())
+
+
+def run(args: argparse.Namespace) -> int:
+    from gateway.errors import ConfigError
+    from replay.eval import table2 as ev
+
+    methods = _csv(args.methods) or ev.METHODS
+    bad = [m for m in methods if m not in ev.METHODS]
+    if bad:
+        raise ConfigError(f"unknown method(s) {', '.join(bad)}; known: {', '.join(ev.METHODS)}")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.approach is not None:
+        from replay.truck.scenarios import approach_road
+
+        longest = approach_road().length
+        if not 0.0 <= args.approach <= longest:
+            raise ConfigError(f"--approach must be 0..{longest:.0f} m, got {args.approach}")
+    from gateway.service.config import load_config
+    from gateway.service.run_cli import parse_override
+
+    overrides = tuple(parse_override(o) for o in args.overrides)
+    load_config(None, dict(overrides))  # a bad key or value fails here, before any drive
+    cfg = ev.EvalConfig(
+        methods=tuple(methods), roads=_csv(args.scenarios),
+        targets=_csv(args.speeds, float) or ev.TARGETS, mass_error_pct=args.mass_error_pct,
+        distance_m=args.distance, jobs=args.jobs,
+        approach_m=ev.APPROACH_M if args.approach is None else args.approach,
+        overrides=overrides,
+        degree={"auto": 0, "linear": 1, "quadratic": 2}[args.fit],
+        plots=not args.no_plots, progress=not args.no_progress,
+        vecto_dir=str(args.vecto_dir or ev.DEFAULT_VECTO_DIR),
+        models_root=None if args.models_dir is None else str(args.models_dir),
+    )
+    if args.quick:
+        cfg = ev.quick_config(cfg)
+        if args.speeds:
+            cfg = replace(cfg, targets=_csv(args.speeds, float))
+    if cfg.roads:
+        from replay.truck.scenarios import scenario_names
+
+        unknown = [r for r in cfg.roads if r not in scenario_names()]
+        if unknown:
+            raise ConfigError(f"unknown scenario(s) {', '.join(unknown)}; known: "
+                              f"{', '.join(scenario_names())}")
+    doc: dict = {}
+    if not args.vecto_only:
+        n_roads = len(cfg.roads) if cfg.roads else 15
+        res = ev.evaluate(cfg, args.out, f"Table II ({n_roads} scenarios)" if not args.quick
+                          else "Table II, quick subset")
+        print(res.table)
+        print(f"wrote {args.out}/table.md, runs.csv, runs/, plots/, summary.png "
+              f"({res.wall_s / 60:.1f} min)")
+        doc = res.to_json()
+    if args.vecto or args.vecto_only:
+        vdir = Path(cfg.vecto_dir)
+        if not (vdir / "Long_Haul.vdri").exists():
+            print(f"VECTO comparison skipped: {vdir / 'Long_Haul.vdri'} not found")
+            doc["vecto"] = {"skipped": f"{vdir} not found"}
+        else:
+            windows = tuple(ev.vecto_windows(vdir))
+            if args.quick:
+                windows = windows[:2]
+            vres = ev.evaluate(replace(cfg, roads=windows), args.out / "vecto",
+                               "VECTO Long Haul, 10 km windows")
+            print(vres.table)
+            doc["vecto"] = vres.to_json()["methods"]
+            if args.vecto_only:
+                doc = {"methods": vres.to_json()["methods"]}
+    if args.json:
+        print(json.dumps(doc))
+    return 0
+
+
+# -- npc demo ----------------------------------------------------------------------------------
+def _register_demo(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """``npc demo [--out DIR] [--realtime] [--distance M] [--predictor onnx|test-double]``."""
+    p = sub.add_parser(
+        "demo", help="NPC vs cruise control on the built-in hilly route",
+        description="The default 40 t truck on the built-in hilly 10 km route, driven by "
+        "the gateway (NPC with the shipped model), then on plain cruise control. Writes "
+        "DIR/npc.mcap, DIR/cc.mcap, DIR/summary.json, DIR/comparison.png.")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    p.add_argument("--realtime", action="store_true",
+                   help="truck and gateway as separate processes over udp_multicast")
+    p.add_argument("--distance", type=float, default=10_000.0, help="metres to drive")
+    p.add_argument("--predictor", choices=("onnx", "test-double"), default="onnx",
+                   help="onnx = the shipped model (default); test-double = a physics "
+                   "stand-in to exercise the loop when no model is shipped (not NPC)")
+    p.add_argument("--json", action="store_true", help="summary JSON as the last line")
+    p.set_defaults(func=run_demo_command)
+
+
+def run_demo_command(args: argparse.Namespace) -> int:
+    import json
+
+    from replay.eval.demo import format_comparison, run_demo
+
+    res = run_demo(args.out, distance=args.distance, realtime=args.realtime,
+                   predictor=args.predictor)
+    print(format_comparison(res))
+    print(f"wrote {args.out}/npc.mcap, cc.mcap, summary.json, comparison.png")
+    if args.json:
+        print(json.dumps(json.loads((args.out / "summary.json").read_text())))
+    return 0

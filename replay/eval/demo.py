@@ -1,0 +1,357 @@
+"""The demo: NPC against plain cruise control on the built-in hilly 10 km route.
+
+``run_demo(out_dir, ...)``: the default 40 t truck (``TruckParams.default``) on the
+demo route (``replay.truck.scenarios.demo_route``), first driven by the gateway (NPC with the
+shipped model; the same ``GatewayCore`` as ``npc run``), then the same drive on the
+truck's own cruise control at the same set speed. Writes ``npc.mcap``, ``cc.mcap``,
+``summary.json`` and ``comparison.png`` (altitude, speed, torque and cumulative fuel
+over distance for both, like the paper's Fig. 7).
+
+* Simulated time (default): truck and gateway in one process (``replay.eval.closed_loop``).
+* ``realtime=True``: truck (``npc sim --realtime``) and gateway (``npc run``) as separate
+  processes over ``udp_multicast`` on a group/port unique to the run; the gateway's
+  recording is ``npc.mcap`` (its TSC1 frames are checked: checksum, counter, period).
+  The cruise-control baseline is always simulated (no gateway involved in it).
+
+Without a shipped model the demo stops with a clear message; ``predictor="test-double"``
+runs the loop with the physics test double instead, and every output says so.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import math
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gateway.errors import ModelError, NpcError
+
+log = logging.getLogger(__name__)
+
+TARGET_MPS = 22.0  # NPC target = cruise set speed (79.2 km/h)
+MASS_KG = 40_000.0
+KMH = 3.6
+
+
+def _truck(mass_kg: float = MASS_KG) -> Any:
+    from replay.truck.params import TruckParams
+
+    return TruckParams.default(mass_kg)
+
+
+def _rig(params: Any, road: Any, v: float, seed: int = 0) -> Any:
+    from replay.truck.cruise import CruiseController
+    from replay.truck.ecus.nodes import EcuConfig
+    from replay.truck.rig import RigConfig, TruckRig
+
+    cfg = RigConfig(dt_s=0.02, ecus=EcuConfig(seed=seed))
+    return TruckRig(params, road, CruiseController(v, mass_kg=params.gross_mass_kg), cfg, v0=v)
+
+
+def load_demo_predictor(kind: str) -> tuple[Any, str]:
+    """The predictor for the demo and a label; ModelError when the shipped model is absent."""
+    if kind == "test-double":
+        from gateway.plan.testing import PhysicsTestDoublePredictor
+
+        return PhysicsTestDoublePredictor(), "TEST DOUBLE (physics stand-in, not the NPC model)"
+    from gateway.plan.predict import default_model_dir, load_predictor
+
+    d = default_model_dir()
+    if not (d / "step.onnx").is_file():
+        raise ModelError(
+            f"the shipped model is missing ({d}/step.onnx): NPC cannot run. Train and "
+            "export it (`npc train`, `npc export`), or run `npc demo --predictor "
+            "test-double` to exercise the loop with the physics test double (not NPC)")
+    p = load_predictor(d, threads=1, spinning=False)
+    return p, f"onnx {p.info.kind} {p.info.model_id[:8]} ({d.name})"
+
+
+def demo_config(target: float = TARGET_MPS, predictor: str = "onnx") -> Any:
+    from gateway.service.config import load_config
+
+    return load_config(None, {"planner.target_speed_mps": target,
+                              "planner.predictor": predictor})
+
+
+def _recording_meta(kind: str, label: str, distance: float) -> dict[str, str]:
+    return {"source": "npc demo", "run": kind, "predictor": label, "road": "demo",
+            "distance_m": str(distance), "mass_kg": str(MASS_KG)}
+
+
+def run_fast(out: Path, distance: float, predictor_kind: str) -> dict[str, Any]:
+    from gateway.j1939.pgn_table import DEFAULT_DBC
+    from gateway.service.core import GatewayCore
+    from replay.eval.closed_loop import route_from_road, run_closed_loop
+    from replay.mcap.writer import RecordingWriter
+    from replay.truck.scenarios import demo_route
+
+    predictor, label = load_demo_predictor(predictor_kind)
+    road = demo_route()
+    params = _truck()
+    config = demo_config(TARGET_MPS, predictor_kind)
+    core = GatewayCore(config, predictor, route_from_road(road))
+    w = RecordingWriter.create(out / "npc.mcap", metadata=_recording_meta("npc", label,
+                                                                          distance),
+                               dbc_path=DEFAULT_DBC)
+    try:
+        npc = run_closed_loop(_rig(params, road, TARGET_MPS), core, distance_m=distance,
+                              sink=w)
+    finally:
+        w.close()
+    cc, cc_series = run_cc(out, distance, label)
+    s_npc = npc.summary()
+    s_npc.update({"predictor": label, "events": len(npc.events)})
+    return {"npc": s_npc, "cc": cc, "_series": {"npc": npc.series.arrays(), "cc": cc_series}}
+
+
+def run_cc(out: Path, distance: float, label: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    from gateway.j1939.pgn_table import DEFAULT_DBC
+    from replay.eval.closed_loop import run_closed_loop
+    from replay.mcap.writer import RecordingWriter
+    from replay.truck.scenarios import demo_route
+
+    road = demo_route()
+    w = RecordingWriter.create(out / "cc.mcap", metadata=_recording_meta("cc", "none",
+                                                                         distance),
+                               dbc_path=DEFAULT_DBC)
+    try:
+        cc = run_closed_loop(_rig(_truck(), road, TARGET_MPS), None, distance_m=distance,
+                             sink=w, record_decoded=False)
+    finally:
+        w.close()
+    s = cc.summary()
+    for k in ("tsc1_frames", "release_frames", "plans", "plan_failures", "engaged_share"):
+        s.pop(k, None)
+    s["controller"] = f"cruise control at {TARGET_MPS * KMH:.1f} km/h"
+    return s, cc.series.arrays()
+
+
+# -- separate processes in real time ----------------------------------------------------------
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        return int(s.getsockname()[1])
+
+
+def unique_bus_args() -> list[str]:
+    group = f"239.74.{random.randint(1, 250)}.{random.randint(1, 250)}"
+    return ["-i", "udp_multicast", "-c", group, "--bus-kwargs", f"port={free_udp_port()}"]
+
+
+def write_route_csv(road: Any, path: Path) -> None:
+    from replay.eval.closed_loop import write_route_csv_rows
+
+    path.write_text(write_route_csv_rows(road), encoding="utf-8")
+
+
+def npc_command() -> list[str]:
+    return [sys.executable, "-m", "gateway"]
+
+
+def run_realtime(out: Path, distance: float, predictor_kind: str) -> dict[str, Any]:
+    from replay.truck.scenarios import demo_route
+
+    if predictor_kind != "test-double":
+        load_demo_predictor(predictor_kind)  # fail early, clearly, before any process
+    road = demo_route()
+    route = out / "route.csv"
+    write_route_csv(road, route)
+    bus = unique_bus_args()
+    gw_cmd = [*npc_command(), "-v", "run", "--route", str(route), "--record",
+              str(out / "npc.mcap"), "--target-speed", str(TARGET_MPS),
+              "--set", f'planner.predictor="{predictor_kind}"', *bus]
+    sim_cmd = [*npc_command(), "sim", "--realtime", "--road", "demo", "--distance",
+               str(distance), "--set-speed", f"{TARGET_MPS * KMH:.4f}", "--json", *bus]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    gw_log = (out / "gateway.log").open("w")
+    gw = subprocess.Popen(gw_cmd, stdout=gw_log, stderr=subprocess.STDOUT, env=env)
+    try:
+        time.sleep(1.0)  # the gateway listens before the truck starts
+        sim = subprocess.run(sim_cmd, capture_output=True, text=True, env=env,
+                             timeout=distance / 10.0 + 120.0)
+    finally:
+        if gw.poll() is None:
+            gw.send_signal(signal.SIGTERM)
+        try:
+            gw.wait(30)
+        except subprocess.TimeoutExpired:
+            gw.kill()
+        gw_log.close()
+    if sim.returncode != 0:
+        raise NpcError(f"truck process failed ({sim.returncode}): {sim.stderr[-500:]}")
+    truck = json.loads(sim.stdout.strip().splitlines()[-1])
+    label = load_demo_predictor(predictor_kind)[1]
+    npc = {k: truck[k] for k in ("fuel_l_per_100km", "fuel_l", "distance_m", "duration_s",
+                                 "mean_speed_mps")}
+    npc.update({"predictor": label, "mode": "realtime, separate processes over udp_multicast",
+                "gateway_exit_code": gw.returncode, "tsc1": check_tsc1(out / "npc.mcap")})
+    cc, cc_series = run_cc(out, distance, label)
+    return {"npc": npc, "cc": cc,
+            "_series": {"npc": series_from_recording(out / "npc.mcap"), "cc": cc_series}}
+
+
+def check_tsc1(path: Path) -> dict[str, Any]:
+    """Checksums, counters and period of every TSC1 frame the gateway sent."""
+    from gateway.j1939.tsc1 import checksum_status
+    from replay.eval.closed_loop import recorded_outputs
+
+    frames = recorded_outputs(path).tsc1
+    if not frames:
+        return {"frames": 0}
+    t = np.array([f[0] for f in frames], dtype=np.int64) / 1e9
+    bad_sum = sum(1 for f in frames if checksum_status(f[1], f[2]) is not True)
+    counters = [f[2][7] & 0x0F for f in frames]
+    bad_ctr = sum(1 for a, b in itertools.pairwise(counters) if b != (a + 1) % 8)
+    periods = np.diff(t)
+    # the period while sending: gaps longer than 50 ms are disengaged stretches
+    active = periods[periods < 0.05]
+    err = np.abs(active - 0.01) if active.size else np.zeros(1)
+    return {"frames": len(frames), "checksum_faults": bad_sum, "counter_faults": bad_ctr,
+            "period_mean_ms": float(active.mean() * 1e3) if active.size else math.nan,
+            "period_p99_err_ms": float(np.percentile(err, 99) * 1e3),
+            "period_max_err_ms": float(err.max() * 1e3), "gaps_over_50ms": int(
+                np.count_nonzero(periods >= 0.05))}
+
+
+def series_from_recording(path: Path) -> dict[str, np.ndarray]:
+    """Speed, torque, fuel and altitude over distance from a recording's decoded channels."""
+    from replay.mcap.reader import McapRecording
+
+    cols: dict[str, list[tuple[float, float]]] = {"v": [], "torque_pct": [], "fuel": [],
+                                                   "alt": []}
+    with McapRecording(path) as rec:
+        for name, ns, obj in rec.decoded(strict=False):
+            t = ns / 1e9
+            if name == "CCVS1" and obj.get("sa") == 0 and obj.get("WheelBasedVehicleSpeed") \
+                    is not None:
+                cols["v"].append((t, obj["WheelBasedVehicleSpeed"] / KMH))
+            elif name == "EEC1" and obj.get("ActualEnginePercentTorque") is not None:
+                cols["torque_pct"].append((t, obj["ActualEnginePercentTorque"]))
+            elif name == "LFE1" and obj.get("EngineFuelRate") is not None:
+                cols["fuel"].append((t, obj["EngineFuelRate"]))
+            elif name == "VDS" and obj.get("Altitude") is not None:
+                cols["alt"].append((t, obj["Altitude"]))
+    if len(cols["v"]) < 2:
+        return {}
+    tv = np.array(cols["v"])
+    grid = np.arange(tv[0, 0], tv[-1, 0], 0.1)
+    v = np.interp(grid, tv[:, 0], tv[:, 1])
+    s = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * 0.1)))
+
+    def on_grid(key: str) -> np.ndarray:
+        a = np.array(cols[key]) if cols[key] else np.zeros((2, 2))
+        return np.interp(grid, a[:, 0], a[:, 1])
+
+    fuel_rate = on_grid("fuel")
+    fuel = np.concatenate(([0.0], np.cumsum(0.5 * (fuel_rate[1:] + fuel_rate[:-1]) * 0.1
+                                            / 3600.0)))
+    return {"t": grid - grid[0], "s": s, "v": v, "torque_pct": on_grid("torque_pct"),
+            "fuel_l": fuel, "altitude_m": on_grid("alt")}
+
+
+# -- outputs -----------------------------------------------------------------------------------
+def plot_comparison(series: dict[str, dict[str, np.ndarray]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    styles = {"npc": ("NPC", "tab:blue"), "cc": ("cruise control", "tab:orange")}
+    for key, (label, color) in styles.items():
+        d = series.get(key) or {}
+        if "s" not in d or len(d["s"]) == 0:
+            continue
+        s = np.asarray(d["s"]) / 1000.0
+        if key == "cc" or "npc" not in series:
+            axes[0].plot(s, d["altitude_m"], color="0.3")
+        axes[1].plot(s, np.asarray(d["v"]) * KMH, label=label, color=color, lw=1.2)
+        axes[2].plot(s, d["torque_pct"], label=label, color=color, lw=0.8)
+        axes[3].plot(s, d["fuel_l"], label=label, color=color, lw=1.2)
+    axes[0].set_ylabel("altitude [m]")
+    axes[1].set_ylabel("speed [km/h]")
+    axes[2].set_ylabel("torque [%]")
+    axes[3].set_ylabel("fuel [L]")
+    axes[3].set_xlabel("distance [km]")
+    for ax in axes[1:]:
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].grid(alpha=0.3)
+    axes[0].set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def compare(npc: dict[str, Any], cc: dict[str, Any]) -> dict[str, Any]:
+    f_n, f_c = npc["fuel_l_per_100km"], cc["fuel_l_per_100km"]
+    dv = npc["mean_speed_mps"] - cc["mean_speed_mps"]
+    return {"fuel_saving_pct": (f_c - f_n) / f_c * 100.0 if f_c else math.nan,
+            "speed_diff_mps": dv,
+            "npc_better": bool(f_n < f_c and dv >= -1.0)}
+
+
+def run_demo(out: Path, *, distance: float = 10_000.0, realtime: bool = False,
+             predictor: str = "onnx") -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    if not 500.0 <= distance <= 10_000.0:
+        raise NpcError(f"--distance must be 500..10000 m (the demo route is 10 km), "
+                       f"got {distance}")
+    res = (run_realtime if realtime else run_fast)(out, distance, predictor)
+    series = res.pop("_series")
+    res["comparison"] = compare(res["npc"], res["cc"])
+    res["route"] = {"name": "demo", "distance_m": distance, "truck": "default 40 t",
+                    "target_speed_mps": TARGET_MPS}
+    (out / "summary.json").write_text(json.dumps(_clean(res), indent=2) + "\n")
+    pred = res["npc"]["predictor"]
+    plot_comparison(series, out / "comparison.png",
+                    f"NPC ({pred}) vs cruise control, demo route {distance / 1000:.1f} km")
+    return res
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def format_comparison(res: dict[str, Any]) -> str:
+    n, c, cmp_ = res["npc"], res["cc"], res["comparison"]
+    lines = [
+        f"NPC predictor: {n['predictor']}",
+        f"{'':16s}{'fuel L/100km':>14s}{'mean m/s':>10s}{'duration s':>12s}",
+        f"{'NPC':16s}{n['fuel_l_per_100km']:14.2f}{n['mean_speed_mps']:10.2f}"
+        f"{n['duration_s']:12.1f}",
+        f"{'cruise control':16s}{c['fuel_l_per_100km']:14.2f}{c['mean_speed_mps']:10.2f}"
+        f"{c['duration_s']:12.1f}",
+        f"fuel saving {cmp_['fuel_saving_pct']:+.2f} %, mean speed "
+        f"{cmp_['speed_diff_mps']:+.2f} m/s: "
+        + ("NPC uses less fuel within 1 m/s of CC's mean speed" if cmp_["npc_better"]
+           else "NPC does NOT beat cruise control on this drive"),
+    ]
+    if "tsc1" in n:
+        t = n["tsc1"]
+        if t.get("frames"):
+            lines.append(f"TSC1: {t['frames']} frames, {t['checksum_faults']} checksum and "
+                         f"{t['counter_faults']} counter faults, period "
+                         f"{t['period_mean_ms']:.3f} ms, p99 error {t['period_p99_err_ms']:.3f} ms")
+        else:
+            lines.append("TSC1: the gateway sent no frames")
+    return "\n".join(lines)

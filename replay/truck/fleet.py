@@ -1,0 +1,478 @@
+"""Fleet history for training, like the paper's data set.
+
+The paper's data: 4 trucks of one series, 26 trips on 4 routes of about 600-850 km
+(mountainous and plain parts), more than 20,000 km, loads 18.5-36 t (mean 28.2 t),
+drivers of varied skill. :func:`paper_fleet` describes such a fleet from one seed:
+
+- trucks: the default truck varied by a few % (``TruckParams.vary``: CdA, rolling
+  resistance, auxiliaries, fuel-map scale, wheel radius, tractor mass);
+- routes: generated terrain (``replay.truck.roads.generate_terrain``) with mountainous,
+  hilly, rolling and plain stretches and speed-limit zones (roadworks, towns); trips
+  drive a route either way;
+- drivers: ``replay.truck.driver.DriverProfile.random`` (set speeds, speed drift, pedal
+  vs cruise, coasting, traffic slow-downs).
+
+Each trip is simulated once (``replay.truck.simulate.simulate``) and gives two outputs:
+the fast path, decoded-signal series at the bus rates exactly as the gateway decodes them
+(``replay.truck.signals``) saved as ``trip_NN.npz``, and optionally MCAP logs of the
+J1939 frames carrying the same samples (an excerpt per trip by default; full logs are
+large). ``manifest.json`` lists every trip (truck, parameters, load, route, driver,
+distance, fuel, files). Trips run in parallel worker processes; every trip has its own
+seeds, so results do not depend on scheduling or the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import random
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gateway.errors import ConfigError, InputFormatError
+from replay.truck.roads import KMH, RoadProfile, Terrain, generate_terrain
+from replay.workers import pool_results
+
+log = logging.getLogger(__name__)
+
+MANIFEST = "manifest.json"
+FORMAT_VERSION = 1
+DEFAULT_DATA_DIR = Path("data") / "fleet"
+ROAD_STEP_M = 10.0
+TRUTH_STEP_S = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class RouteSpec:
+    name: str
+    length_m: float
+    seed: int
+    stretches: tuple[tuple[str, float], ...]  # (terrain kind, length m), in order
+    description: str = ""
+    limit_zones_per_100km: float = 2.0
+
+
+@dataclass(frozen=True, slots=True)
+class TripSpec:
+    trip_id: int
+    truck_id: int
+    route: str
+    reverse: bool
+    gross_mass_kg: float
+    driver_id: int
+    seed: int
+    distance_m: float
+    start_m: float = 0.0  # where on the (possibly reversed) route the trip starts
+
+
+@dataclass(frozen=True, slots=True)
+class FleetSpec:
+    name: str
+    seed: int
+    truck_seeds: tuple[int, ...]
+    vary_pct: float
+    routes: tuple[RouteSpec, ...]
+    trips: tuple[TripSpec, ...]
+    driver_seeds: tuple[int, ...]
+    dt_s: float = 0.1
+
+    @property
+    def total_distance_m(self) -> float:
+        return sum(t.distance_m for t in self.trips)
+
+    def route(self, name: str) -> RouteSpec:
+        for r in self.routes:
+            if r.name == name:
+                return r
+        raise ConfigError(f"fleet {self.name!r} has no route {name!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+# ------------------------------------------------------------------------------- specs
+def paper_fleet(seed: int = 0, split: int = 1) -> FleetSpec:
+    """4 trucks, 4 routes of 680-850 km, 26 trips, > 20,000 km, loads 18.5-36 t.
+
+    ``split`` N > 1: the same kilometres as 26 N trips of 1/N of a route each (trip k
+    drives leg ``(k // 8) % N`` of its route, forwards or reversed), each with its own
+    truck, load and driver: N times as many distinct trips (what a model that reads a
+    trip's own past learns from) for the same data volume and training time.
+    """
+    if split < 1:
+        raise ConfigError(f"fleet split must be >= 1, got {split}")
+    rng = random.Random(seed)
+    km = 1000.0
+    routes = (
+        RouteSpec(
+            "route_a",
+            850 * km,
+            seed * 100 + 1,
+            (("mountainous", 300 * km), ("hilly", 120 * km), ("plain", 430 * km)),
+            "mountainous north, plain south",
+        ),
+        RouteSpec(
+            "route_b",
+            810 * km,
+            seed * 100 + 2,
+            (
+                ("hilly", 200 * km),
+                ("mountainous", 180 * km),
+                ("rolling", 200 * km),
+                ("plain", 230 * km),
+            ),
+            "large altitude changes in the north, minor in the south",
+        ),
+        RouteSpec(
+            "route_c",
+            760 * km,
+            seed * 100 + 3,
+            (("rolling", 250 * km), ("hilly", 260 * km), ("rolling", 250 * km)),
+            "rolling and hilly throughout",
+        ),
+        RouteSpec(
+            "route_d",
+            680 * km,
+            seed * 100 + 4,
+            (
+                ("plain", 300 * km),
+                ("rolling", 180 * km),
+                ("mountainous", 120 * km),
+                ("plain", 80 * km),
+            ),
+            "mostly plain with one mountain pass",
+        ),
+    )
+    driver_seeds = tuple(seed * 1000 + 500 + k for k in range(8))
+    trips = []
+    for k in range(26 * split):
+        route = routes[k % 4]
+        leg_m = route.length_m / split
+        mass = 18_500.0 + 17_500.0 * rng.betavariate(1.3, 1.0)
+        trips.append(
+            TripSpec(
+                trip_id=k,
+                truck_id=(k + k // 4) % 4,
+                route=route.name,
+                reverse=(k // 4) % 2 == 1,
+                gross_mass_kg=round(mass, -1),
+                driver_id=rng.randrange(len(driver_seeds)),
+                seed=seed * 10_000 + 7_000 + k,
+                distance_m=leg_m,
+                start_m=(k // 8) % split * leg_m,
+            )
+        )
+    spec = FleetSpec(
+        "paper" if split == 1 else f"paper-x{split}",
+        seed,
+        tuple(seed * 10 + k for k in range(4)),
+        3.0,
+        routes,
+        tuple(trips),
+        driver_seeds,
+    )
+    if spec.total_distance_m <= 20_000 * km:  # pragma: no cover - guards the constants
+        raise ConfigError("paper fleet must exceed 20,000 km")
+    return spec
+
+
+def tiny_fleet(seed: int = 0) -> FleetSpec:
+    """3 short trips (4 km) on 2 short routes with 2 trucks: for tests and CI."""
+    km = 1000.0
+    routes = (
+        RouteSpec("tiny_hills", 6 * km, seed * 100 + 11, (("hilly", 6 * km),), "hilly", 0.0),
+        RouteSpec("tiny_plain", 6 * km, seed * 100 + 12, (("rolling", 6 * km),), "rolling", 0.0),
+    )
+    trips = (
+        TripSpec(0, 0, "tiny_hills", False, 36_000.0, 0, seed * 10_000 + 1, 4 * km),
+        TripSpec(1, 1, "tiny_plain", False, 18_500.0, 1, seed * 10_000 + 2, 4 * km),
+        TripSpec(2, 0, "tiny_hills", True, 28_000.0, 1, seed * 10_000 + 3, 4 * km),
+    )
+    return FleetSpec(
+        "tiny",
+        seed,
+        (seed * 10, seed * 10 + 1),
+        3.0,
+        routes,
+        trips,
+        (seed * 1000 + 1, seed * 1000 + 2),
+    )
+
+
+# ------------------------------------------------------------------------------- roads
+def build_route(spec: RouteSpec) -> RoadProfile:
+    """The route's road, with speed-limit zones (90 km/h base; 60-80 km/h zones)."""
+    stretches = [(Terrain[k.upper()], L) for k, L in spec.stretches]
+    road = generate_terrain(spec.length_m, spec.seed, stretches, step_m=ROAD_STEP_M, name=spec.name)
+    rng = np.random.default_rng(spec.seed + 99)
+    limit = np.full(road.s.size, 90.0 * KMH)
+    n_zones = rng.poisson(spec.limit_zones_per_100km * spec.length_m / 100_000.0)
+    for _ in range(int(n_zones)):
+        start = rng.uniform(0.05, 0.95) * spec.length_m
+        length = rng.uniform(1_500.0, 6_000.0)
+        v = rng.choice((60.0, 70.0, 80.0)) * KMH
+        sel = (road.s >= start) & (road.s < start + length)
+        limit[sel] = np.minimum(limit[sel], v)
+    return RoadProfile(road.s, road.altitude, road.grade, limit, road.name, dict(road.meta))
+
+
+def reverse_road(road: RoadProfile) -> RoadProfile:
+    """The same road driven the other way."""
+    s = road.length - road.s[::-1]
+    v = None if road.speed_limit is None else road.speed_limit[::-1].copy()
+    return RoadProfile(
+        s, road.altitude[::-1].copy(), -road.grade[::-1], v, road.name + "_rev", dict(road.meta)
+    )
+
+
+def trip_road(spec: FleetSpec, trip: TripSpec) -> RoadProfile:
+    road = build_route(spec.route(trip.route))
+    road = reverse_road(road) if trip.reverse else road
+    if trip.start_m > 0:  # a leg of the route (split fleets)
+        road = road.section(trip.start_m, road.length, f"{road.name}@{trip.start_m / 1000:.0f}km")
+    return road
+
+
+# ------------------------------------------------------------------------------- running
+@dataclass(slots=True)
+class FleetResult:
+    out_dir: Path
+    manifest: dict[str, Any]
+    wall_s: float
+    trips: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def total_distance_m(self) -> float:
+        return float(sum(t["distance_m"] for t in self.trips))
+
+
+def _truck(spec: FleetSpec, trip: TripSpec) -> Any:
+    from replay.truck.params import TruckParams
+
+    base = TruckParams.default()
+    truck = base.vary(spec.truck_seeds[trip.truck_id], spec.vary_pct)
+    return truck.with_gross_mass(trip.gross_mass_kg)
+
+
+def run_trip(
+    spec: FleetSpec,
+    trip: TripSpec,
+    out_dir: Path,
+    mcap: str = "excerpt",
+    excerpt_s: float = 300.0,
+) -> dict[str, Any]:
+    """Simulate one trip and write its outputs; returns its manifest entry."""
+    from replay.truck.driver import Driver, DriverProfile
+    from replay.truck.ecus.nodes import EcuConfig, ec1_payload
+    from replay.truck.signals import TraceArrays, decoded_series
+    from replay.truck.simulate import simulate
+
+    wall0 = time.perf_counter()
+    params = _truck(spec, trip)
+    road = trip_road(spec, trip)
+    profile = DriverProfile.random(spec.driver_seeds[trip.driver_id])
+    driver = Driver(
+        params,
+        profile,
+        seed=trip.seed,
+        slope_ahead=road.slope_at,
+        speed_limit_at=road.speed_limit_fn(),
+    )
+    trace = simulate(params, road, driver, distance_m=trip.distance_m, dt=spec.dt_s)
+    ecu_cfg = EcuConfig(seed=trip.seed)
+    series = decoded_series(
+        TraceArrays.from_mapping(trace.arrays), params.gearbox.ratios, ecu_cfg, seed=trip.seed
+    )
+    a = trace.arrays
+    truth_t = np.arange(0.0, float(a["t"][-1]) + 1e-9, TRUTH_STEP_S)
+    truth = {
+        f"truth_{k}": np.interp(truth_t, a["t"], a[k])
+        for k in ("s", "v", "fuel_l", "altitude_m", "slope_rad", "gear")
+    }
+    truth["truth_t"] = truth_t
+    name = f"trip_{trip.trip_id:02d}"
+    npz = out_dir / f"{name}.npz"
+    np.savez_compressed(
+        npz,
+        **series,
+        **truth,
+        road_s=road.s,
+        road_altitude=road.altitude,
+        road_grade=road.grade,
+        road_speed_limit=road.speed_limit if road.speed_limit is not None else np.zeros(0),
+    )
+    files: dict[str, Any] = {"npz": npz.name}
+    if mcap != "none":
+        t_to = excerpt_s if mcap == "excerpt" else math.inf
+        mcap_path = out_dir / f"{name}.mcap"
+        frames = _write_mcap(
+            mcap_path, series, t_to, {"trip": name, "fleet": spec.name}, ec1_payload(params)
+        )
+        files["mcap"] = mcap_path.name
+        files["mcap_frames"] = frames
+        files["mcap_until_s"] = None if math.isinf(t_to) else t_to
+    summ = trace.summary()
+    return {
+        "trip_id": trip.trip_id,
+        "name": name,
+        "truck_id": trip.truck_id,
+        "truck": {
+            "name": params.name,
+            "cda_m2": params.cda_m2,
+            "c_rr": params.c_rr,
+            "aux_power_kw": params.aux_power_kw,
+            "wheel_radius_m": params.wheel_radius_m,
+            "tractor_mass_kg": params.tractor_mass_kg,
+            "meta": params.meta,
+        },
+        "gross_mass_kg": params.gross_mass_kg,
+        "payload_kg": params.payload_kg,
+        "route": trip.route,
+        "reverse": trip.reverse,
+        "road": road.name,
+        "driver_id": trip.driver_id,
+        "driver": asdict(profile),
+        "seed": trip.seed,
+        "distance_m": summ["distance_m"],
+        "duration_s": summ["duration_s"],
+        "fuel_l": summ["fuel_l"],
+        "fuel_l_per_100km": summ["fuel_l_per_100km"],
+        "mean_speed_mps": summ["mean_speed_mps"],
+        "dt_s": spec.dt_s,
+        "files": files,
+        "wall_s": time.perf_counter() - wall0,
+    }
+
+
+def _write_mcap(
+    path: Path, series: dict[str, np.ndarray], t_to: float, meta: dict[str, str], ec1: bytes
+) -> int:
+    from replay.mcap.writer import RecordingWriter
+    from replay.truck.ecus.frames import DBC_PATH
+    from replay.truck.runners import _to_message
+    from replay.truck.signals import frames_from_series
+
+    w = RecordingWriter.create(path, metadata={"source": "npc fleet", **meta}, dbc_path=DBC_PATH)
+    n = 0
+    try:
+        for f in frames_from_series(series, t_to=t_to, ec1=ec1):
+            w.write_frame(_to_message(f), "rx")
+            n += 1
+    finally:
+        w.close()
+    return n
+
+
+def _run_one(args: tuple[FleetSpec, TripSpec, Path, str, float]) -> dict[str, Any]:
+    return run_trip(*args)
+
+
+def generate(
+    spec: FleetSpec,
+    out_dir: Path | str = DEFAULT_DATA_DIR,
+    *,
+    workers: int = 2,
+    mcap: str = "excerpt",
+    excerpt_s: float = 300.0,
+    trips: Sequence[int] | None = None,
+) -> FleetResult:
+    """Simulate the fleet's trips (all, or the ``trips`` ids) into ``out_dir``."""
+    if mcap not in ("none", "excerpt", "full"):
+        raise ConfigError(f"mcap must be none, excerpt or full, got {mcap!r}")
+    if workers < 1:
+        raise ConfigError(f"workers must be >= 1, got {workers}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    todo = [t for t in spec.trips if trips is None or t.trip_id in trips]
+    if not todo:
+        raise ConfigError("no trips selected")
+    todo.sort(key=lambda t: -t.distance_m)  # longest first: better load balance
+    jobs = [(spec, t, out, mcap, excerpt_s) for t in todo]
+    wall0 = time.perf_counter()
+    if workers == 1 or len(jobs) == 1:
+        results = [_run_one(j) for j in jobs]
+    else:
+        # workers stop with this process, on SIGTERM too (replay.workers)
+        results = list(pool_results(_run_one, jobs, workers, start_method="fork"))
+    wall = time.perf_counter() - wall0
+    results.sort(key=lambda r: r["trip_id"])
+    dist = sum(r["distance_m"] for r in results)
+    fuel = sum(r["fuel_l"] for r in results)
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "fleet": spec.name,
+        "seed": spec.seed,
+        "spec": spec.to_dict(),
+        "trips": results,
+        "totals": {
+            "trips": len(results),
+            "distance_m": dist,
+            "fuel_l": fuel,
+            "fuel_l_per_100km": fuel / dist * 1e5 if dist > 0 else None,
+            "duration_s": sum(r["duration_s"] for r in results),
+            "mean_gross_mass_kg": float(np.mean([r["gross_mass_kg"] for r in results])),
+        },
+        "generation": {"wall_s": wall, "workers": workers, "mcap": mcap, "excerpt_s": excerpt_s},
+    }
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+    return FleetResult(out, manifest, wall, results)
+
+
+# ------------------------------------------------------------------------------- reading
+def load_manifest(data_dir: Path | str = DEFAULT_DATA_DIR) -> dict[str, Any]:
+    path = Path(data_dir) / MANIFEST
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputFormatError(f"cannot read fleet manifest {path}: {exc}") from exc
+    if data.get("format_version") != FORMAT_VERSION:
+        raise InputFormatError(f"{path}: unsupported fleet format {data.get('format_version')}")
+    return data
+
+
+def load_trip(path: Path | str) -> dict[str, np.ndarray]:
+    """All arrays of one trip file (series, truth_*, road_*)."""
+    try:
+        with np.load(Path(path)) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise InputFormatError(f"cannot read fleet trip {path}: {exc}") from exc
+
+
+def iter_trips(
+    data_dir: Path | str = DEFAULT_DATA_DIR,
+) -> Iterator[tuple[dict[str, Any], dict[str, np.ndarray]]]:
+    """(manifest entry, arrays) for every trip of a generated fleet."""
+    d = Path(data_dir)
+    for entry in load_manifest(d)["trips"]:
+        yield entry, load_trip(d / entry["files"]["npz"])
+
+
+def accumulator_rows(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Update rows for ``gateway.plan.accumulate.accumulate_arrays`` from a trip's series:
+    wheel speed (CCVS1), actual torque and engine speed (EEC1), fuel rate (LFE1)."""
+    from gateway.plan.accumulate import SignalSeries, rows_from_signals
+
+    return rows_from_signals(
+        SignalSeries(arrays["ccvs1_t"], arrays["ccvs1_wheel_speed_mps"]),
+        SignalSeries(arrays["eec1_t"], arrays["eec1_actual_torque_pct"]),
+        SignalSeries(arrays["eec1_t"], arrays["eec1_engine_speed_rpm"]),
+        SignalSeries(arrays["lfe1_t"], arrays["lfe1_fuel_rate_lph"]),
+    )
+
+
+def road_slope_fn(arrays: dict[str, np.ndarray]) -> Any:
+    """The trip's road slope [rad] over trip distance (vectorised), for the accumulator."""
+    s, g = arrays["road_s"], arrays["road_grade"]
+
+    def slope(x: float | np.ndarray) -> float | np.ndarray:
+        out = np.arctan(np.interp(x, s, g, left=0.0, right=0.0))
+        return float(out) if np.ndim(out) == 0 else out
+
+    return slope

@@ -1,0 +1,537 @@
+"""Supervisor and limits, in the style of opendbc's safety tests.
+
+Every limit is swept at and beyond its boundary; a hypothesis test drives random input
+streams (pedals, brakes, stale frames, foreign controllers, NaN plans and commands)
+and checks that no emitted TSC1 ever violates a limit and that every disengage
+condition ends the override (mode 00 frame, then silence) within 100 ms.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, event, example, given, settings
+from hypothesis import strategies as st
+
+from gateway.control.limits import LimitConfig, Limits
+from gateway.control.supervisor import (
+    Reason,
+    Supervisor,
+    SupervisorConfig,
+    SupervisorEvent,
+    SupState,
+)
+from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
+from gateway.plan.types import Plan, PlanCost
+from gateway.state import Value, VehicleState
+
+OWN = 0x27
+DT = 0.01
+
+
+def make_plan(t=0.0, v=22.0, v_target=22.0, nan=False) -> Plan:
+    n = 60
+    vv = np.full(n, np.nan if nan else v)
+    return Plan(t, 0.0, v, 50.0 * np.arange(1, n + 1), vv, np.full(n, 40.0),
+                np.full(n, 1150.0), np.full(n, 0.02), v_target, 0, PlanCost(1, 1, 0, 1, v),
+                np.zeros(1, int), np.zeros(1), 1)
+
+
+def fresh_state(t: float, **kw) -> VehicleState:
+    s = VehicleState()
+    vals = dict(brake=0, clutch=0, park=0, pedal=0.0, cruise=1, rpm=1150.0, torque=40.0,
+                demand=40.0, v=22.0, ctrl=0x00)
+    vals.update(kw)
+    s.brake_switch = Value(vals["brake"], t)
+    s.clutch_switch = Value(vals["clutch"], t)
+    s.parking_brake = Value(vals["park"], t)
+    s.cruise_active = Value(vals["cruise"], t)
+    s.wheel_speed_mps = Value(vals["v"], t)
+    s.accel_pedal_pct = Value(vals["pedal"], t)
+    s.engine_speed_rpm = Value(vals["rpm"], t)
+    s.actual_torque_pct = Value(vals["torque"], t)
+    s.drivers_demand_torque_pct = Value(vals["demand"], t)
+    s.controlling_sa = Value(vals["ctrl"], t)
+    s.t = t
+    return s
+
+
+def cmd(torque=40.0, mode=OverrideMode.TORQUE_CONTROL, speed=None) -> Tsc1Command:
+    return Tsc1Command(mode, speed_rpm=speed, torque_pct=torque)
+
+
+def engaged(config: SupervisorConfig | None = None, limits: LimitConfig | None = None,
+            t0: float = 0.0) -> tuple[Supervisor, float]:
+    sup = Supervisor(config or SupervisorConfig(reengage_after_s=0.05, own_sa=OWN), limits)
+    sup.on_plan(t0, make_plan(t0))
+    t = t0
+    while sup.state is not SupState.ENGAGED:
+        sup.filter(t, fresh_state(t), cmd())
+        t += DT
+        assert t < t0 + 5
+    return sup, t
+
+
+def run_until(sup, t, n, state_fn, command):
+    outs = []
+    for _ in range(n):
+        sup.on_plan(t, make_plan(t))
+        outs.append(sup.filter(t, state_fn(t), command))
+        t += DT
+    return outs, t
+
+
+# --- limits, swept ---------------------------------------------------------------------
+@pytest.mark.parametrize("req", [-125.0, -0.001, 0.0, 0.001, 50.0, 99.999, 100.0, 100.001,
+                                 125.0])
+def test_torque_range_sweep(req):
+    lim = LimitConfig()
+    sup, t = engaged()
+    outs, _ = run_until(sup, t, 200, fresh_state, cmd(req))
+    last = outs[-1]
+    assert last.mode is OverrideMode.TORQUE_CONTROL
+    assert last.torque_pct == pytest.approx(min(lim.max_torque_pct, max(lim.min_torque_pct,
+                                                                          req)))
+    assert all(lim.min_torque_pct <= o.torque_pct <= lim.max_torque_pct for o in outs)
+
+
+@pytest.mark.parametrize("k", [0.0, 0.5, 1.0, 1.001, 2.0, 50.0])
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_torque_rate_sweep(k, sign):
+    lim = LimitConfig()
+    sup, t = engaged()
+    outs, t = run_until(sup, t, 5, fresh_state, cmd(40.0))
+    ref = outs[-1].torque_pct
+    req = ref + sign * k * lim.max_torque_rate_pct_per_10ms
+    (out,), _ = run_until(sup, t, 1, fresh_state, cmd(req))
+    step = out.torque_pct - ref
+    allowed = lim.max_torque_rate_pct_per_10ms
+    assert abs(step) <= allowed + 1e-9
+    assert step == pytest.approx(sign * min(k, 1.0) * allowed)
+
+
+def test_rate_scales_with_real_time_between_slots():
+    lims = Limits()
+    ref = 40.0
+    for dt in (0.0, 0.005, 0.01, 0.02, 0.1):
+        out = lims.apply(cmd(100.0), ref, None, dt)
+        assert out.torque_pct == pytest.approx(ref + 2.0 * dt / 0.01)
+        assert lims.violations(out, ref, None, dt) == []
+        bad = replace(out, torque_pct=out.torque_pct + 0.01)
+        assert lims.violations(bad, ref, None, dt)
+
+
+@pytest.mark.parametrize("req", [0.0, 599.9, 600.0, 1200.0, 1900.0, 1900.1, 8000.0])
+@pytest.mark.parametrize("mode", [OverrideMode.SPEED_CONTROL, OverrideMode.SPEED_TORQUE_LIMIT])
+def test_speed_range_and_rate_sweep(req, mode):
+    lim = LimitConfig()
+    sup, t = engaged()
+    outs, _ = run_until(sup, t, 400, fresh_state, cmd(40.0, mode, req))
+    speeds = [o.speed_rpm for o in outs]
+    assert all(lim.min_speed_rpm <= s <= lim.max_speed_rpm for s in speeds)
+    assert np.max(np.abs(np.diff(speeds))) <= lim.max_speed_rate_rpm_per_10ms + 1e-9
+    assert speeds[-1] == pytest.approx(min(lim.max_speed_rpm, max(lim.min_speed_rpm, req)))
+    if mode is OverrideMode.SPEED_CONTROL:
+        assert outs[-1].torque_pct is None
+
+
+def test_limit_config_validation():
+    with pytest.raises(ValueError):
+        LimitConfig(min_torque_pct=50.0, max_torque_pct=10.0)
+    with pytest.raises(ValueError):
+        LimitConfig(max_torque_rate_pct_per_10ms=0.0)
+    with pytest.raises(ValueError):
+        SupervisorConfig(release_frames=0)
+
+
+# --- disengage conditions, each at and beyond its boundary ----------------------------
+def disengage_check(sup: Supervisor, t: float, state: VehicleState, c: Tsc1Command | None,
+                    expect: Reason | None):
+    out = sup.filter(t, state, c)
+    if expect is None:
+        assert out is not None and out.mode is not OverrideMode.NO_OVERRIDE
+        assert sup.state is SupState.ENGAGED
+        return
+    assert out == Tsc1Command.release()
+    ev = [e for e in sup.events if e.to_state is SupState.RELEASING][-1]
+    assert ev.reason is expect and ev.t == t
+    # release_frames mode-00 frames in total, then silence
+    n = 1
+    for k in range(1, 10):
+        o = sup.filter(t + k * DT, state, c)
+        if o is None:
+            break
+        assert o.mode is OverrideMode.NO_OVERRIDE
+        n += 1
+    assert n == sup.config.release_frames and sup.state is SupState.DISENGAGED
+
+
+CASES = [
+    ("brake", dict(brake=1), Reason.BRAKE),
+    ("brake n/a", dict(brake=None), Reason.BRAKE_UNKNOWN),
+    ("brake error", dict(brake=2), Reason.BRAKE_UNKNOWN),
+    ("clutch", dict(clutch=1), Reason.CLUTCH),
+    ("clutch n/a ok", dict(clutch=None), None),
+    ("parking brake", dict(park=1), Reason.PARKING_BRAKE),
+    ("cruise off", dict(cruise=0), Reason.CRUISE_OFF),
+    ("cruise n/a", dict(cruise=None), Reason.CRUISE_OFF),
+    ("pedal at threshold", dict(pedal=5.0, demand=90.0), None),
+    ("pedal above, demand within margin", dict(pedal=5.1, demand=45.0), None),
+    ("pedal above, demand past plan", dict(pedal=5.1, demand=45.1), Reason.ACCEL_OVERRIDE),
+    ("pedal hard", dict(pedal=30.1, demand=0.0), Reason.ACCEL_OVERRIDE),
+    ("pedal at hard threshold", dict(pedal=30.0, demand=40.0), None),
+    ("controller: ours", dict(ctrl=OWN), None),
+    ("controller: engine", dict(ctrl=0x00), None),
+    ("controller: none 0xFF", dict(ctrl=0xFF), None),
+    ("controller: null 0xFE", dict(ctrl=0xFE), None),
+    ("controller: foreign", dict(ctrl=0x11), Reason.FOREIGN_CONTROLLER),
+    ("speed at window floor", dict(v=19.0), None),
+    ("speed below window", dict(v=18.99), Reason.SPEED_WINDOW),
+    ("speed at window top", dict(v=25.0), None),
+    ("speed above window", dict(v=25.01), Reason.SPEED_WINDOW),
+    ("engine speed n/a", dict(rpm=None), Reason.EEC1_STALE),
+    ("wheel speed n/a", dict(v=None), Reason.CCVS1_STALE),
+    ("wheel speed NaN", dict(v=math.nan), Reason.CCVS1_STALE),
+    ("brake NaN", dict(brake=math.nan), Reason.BRAKE_UNKNOWN),
+    ("controller NaN", dict(ctrl=math.nan), None),
+    ("pedal NaN", dict(pedal=math.nan), None),
+]
+
+
+@pytest.mark.parametrize(("name", "kw", "reason"), CASES, ids=[c[0] for c in CASES])
+def test_state_conditions(name, kw, reason):
+    sup, t = engaged()
+    sup.on_plan(t, make_plan(t))
+    disengage_check(sup, t, fresh_state(t, **kw), cmd(40.0), reason)
+
+
+@pytest.mark.parametrize(("age", "reason"), [(0.1, None), (0.1001, Reason.EEC1_STALE)])
+def test_eec1_stale_boundary(age, reason):
+    sup, t = engaged()
+    s = fresh_state(t)
+    s.engine_speed_rpm = Value(1150.0, t - age)
+    disengage_check(sup, t, s, cmd(), reason)
+
+
+@pytest.mark.parametrize(("age", "reason"), [(0.25, None), (0.2501, Reason.CCVS1_STALE)])
+def test_ccvs1_stale_boundary(age, reason):
+    sup, t = engaged()
+    s = fresh_state(t)
+    s.wheel_speed_mps = Value(22.0, t - age)
+    disengage_check(sup, t, s, cmd(), reason)
+
+
+@pytest.mark.parametrize(("age", "reason"), [(5.0, None), (5.001, Reason.PLAN_TIMEOUT)])
+def test_plan_timeout_boundary(age, reason):
+    sup, t = engaged()
+    sup.on_plan(t - age, make_plan(t - age))
+    disengage_check(sup, t, fresh_state(t), cmd(), reason)
+
+
+def test_plan_failure_nan_plan_and_bad_commands():
+    for setup, c, reason in (
+        (lambda s, t: s.on_plan_error(t, "predictor failed"), cmd(), Reason.PLAN_FAILED),
+        (lambda s, t: s.on_plan(t, make_plan(t, nan=True)), cmd(), Reason.PLAN_NAN),
+        (lambda s, t: None, cmd(math.nan), Reason.COMMAND_INVALID),
+        (lambda s, t: None, cmd(40.0, OverrideMode.SPEED_CONTROL, math.inf),
+         Reason.COMMAND_INVALID),
+        (lambda s, t: None, None, Reason.COMMAND_INVALID),
+        (lambda s, t: None, Tsc1Command.release(), Reason.CONTROLLER_RELEASE),
+    ):
+        sup, t = engaged()
+        setup(sup, t)
+        disengage_check(sup, t, fresh_state(t), c, reason)
+
+
+def test_no_plan_never_engages():
+    sup = Supervisor(SupervisorConfig(reengage_after_s=0.0))
+    for k in range(100):
+        assert sup.filter(k * DT, fresh_state(k * DT), cmd()) is None
+    assert sup.last_reasons == (Reason.NO_PLAN,)
+
+
+def test_reengage_only_after_clear_time_and_bumpless():
+    cfg = SupervisorConfig(reengage_after_s=2.0, own_sa=OWN)
+    sup = Supervisor(cfg)
+    t = 0.0
+    sup.on_plan(t, make_plan(t))
+    outs = []
+    while t < 5.0:
+        sup.on_plan(t, make_plan(t))
+        brake = 1 if 1.0 <= t < 1.02 else 0  # a 20 ms blip resets the clear timer
+        outs.append((t, sup.filter(t, fresh_state(t, brake=brake, torque=10.0), cmd(80.0))))
+        t = round(t + DT, 10)
+    first = next(tt for tt, o in outs if o is not None)
+    assert first == pytest.approx(1.02 + 2.0, abs=DT + 1e-9)
+    o = dict(outs)[first]
+    assert o.torque_pct == pytest.approx(10.0)  # starts from the engine's actual torque
+    evs = sup.drain_events()
+    assert [(e.from_state, e.to_state, e.reason) for e in evs] == [
+        (SupState.DISENGAGED, SupState.ENGAGED, Reason.CONDITIONS_CLEAR)]
+    assert evs[0].as_record()["reason"] == "conditions_clear" and not sup.events
+
+
+def test_events_recorded_with_callback():
+    got: list[SupervisorEvent] = []
+    sup = Supervisor(SupervisorConfig(reengage_after_s=0.0, release_frames=3), on_event=got.append)
+    sup.on_plan(0.0, make_plan())
+    sup.filter(0.0, fresh_state(0.0), cmd())
+    for k in range(1, 5):
+        sup.filter(k * DT, fresh_state(k * DT, brake=1), cmd())
+    assert [(e.from_state, e.to_state, e.reason) for e in got] == [
+        (SupState.DISENGAGED, SupState.ENGAGED, Reason.CONDITIONS_CLEAR),
+        (SupState.ENGAGED, SupState.RELEASING, Reason.BRAKE),
+        (SupState.RELEASING, SupState.DISENGAGED, Reason.RELEASED)]
+    assert got[2].t == pytest.approx(0.03)
+
+
+def test_force_disengage():
+    sup, t = engaged()
+    assert sup.force_disengage(t, Reason.PLAN_FAILED, "shutdown") == Tsc1Command.release()
+    assert sup.state is SupState.RELEASING
+
+
+def test_config_from_gateway_config():
+    gc = pytest.importorskip("gateway.service.config")
+    cfg = SupervisorConfig.from_gateway(gc.GatewayConfig())
+    assert cfg.own_sa == gc.GatewayConfig().identity.source_address
+    assert LimitConfig.from_gateway(gc.GatewayConfig().limits).max_torque_pct == 100.0
+
+
+# --- random input streams ------------------------------------------------------------
+EVENTS = ("none",) * 150 + (
+    "brake_toggle", "brake_na", "pedal_hard", "pedal_soft", "pedal_off", "cruise_toggle",
+    "foreign_toggle", "eec1_burst", "ccvs1_burst", "plan_error", "plan_nan", "plan_good",
+    "cmd_nan", "cmd_none", "cmd_release", "mode_speed", "mode_limit", "mode_torque",
+    "speed_change", "eec1_late",
+)
+SPEEDS = (22.0, 22.5, 21.0, 18.99, 19.0, 25.0, 25.01, 26.0)
+STEP = st.tuples(st.sampled_from(EVENTS), st.floats(-150.0, 150.0),
+                 st.integers(0, len(SPEEDS) - 1))
+
+
+@settings(max_examples=200, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(STEP, min_size=30, max_size=400), st.integers(1, 3))
+def test_random_streams_never_violate_limits_and_always_release(steps, release_frames):
+    cfg = SupervisorConfig(reengage_after_s=0.05, own_sa=OWN, release_frames=release_frames)
+    lim = LimitConfig()
+    limits = Limits(lim)
+    sup = Supervisor(cfg, lim)
+    vs = VehicleState()
+    sup.on_plan(0.0, make_plan(0.0))
+    last_eec1 = last_ccvs1 = -math.inf
+    plan_ok, plan_t = True, 0.0
+    brake, pedal, cruise, ctrl, v = 0, 0.0, 1, OWN, 22.0
+    mode, cmd_kind = OverrideMode.TORQUE_CONTROL, "ok"
+    eec1_drop = ccvs1_drop = 0
+    ref_t = ref_s = prev_ctrl_t = None
+    last_fields: tuple = (None, None)
+    prev_out: Tsc1Command | None = None
+    cond_since: float | None = None
+    released_in_row = n_ctrl = 0
+    for k, (ev, tq, vi) in enumerate(steps):
+        t = k * DT
+        if ev == "brake_toggle":
+            brake = 1 if brake != 1 else 0
+        elif ev == "brake_na":
+            brake = None
+        elif ev in ("pedal_hard", "pedal_soft", "pedal_off"):
+            pedal = {"pedal_hard": 50.0, "pedal_soft": 8.0, "pedal_off": 0.0}[ev]
+        elif ev == "cruise_toggle":
+            cruise = 1 - cruise
+        elif ev == "foreign_toggle":
+            ctrl = 0x11 if ctrl == OWN else OWN
+        elif ev == "eec1_burst":
+            eec1_drop = 5 + int(abs(tq)) % 20
+        elif ev == "ccvs1_burst":
+            ccvs1_drop = 5 + int(abs(tq)) % 40
+        elif ev == "plan_error":
+            sup.on_plan_error(t, "boom")
+            plan_ok = False
+        elif ev == "plan_nan":
+            sup.on_plan(t, make_plan(t, nan=True))
+            plan_ok = False
+        elif ev == "plan_good":
+            sup.on_plan(t, make_plan(t))
+            plan_ok, plan_t = True, t
+        elif ev in ("cmd_nan", "cmd_none", "cmd_release"):
+            cmd_kind = ev
+        elif ev.startswith("mode_"):
+            cmd_kind = "ok"
+            mode = {"mode_speed": OverrideMode.SPEED_CONTROL,
+                    "mode_limit": OverrideMode.SPEED_TORQUE_LIMIT,
+                    "mode_torque": OverrideMode.TORQUE_CONTROL}[ev]
+        elif ev == "speed_change":
+            v = SPEEDS[vi]
+        if eec1_drop > 0:
+            eec1_drop -= 1
+        else:
+            last_eec1 = t
+            late = ev == "eec1_late"
+            vs.engine_speed_rpm = Value(1150.0, t - 0.2 if late else t)
+            vs.actual_torque_pct = Value(35.0, t)
+            vs.drivers_demand_torque_pct = Value(60.0 if pedal else 30.0, t)
+            vs.controlling_sa = Value(ctrl, t)
+            if late:
+                last_eec1 = t - 0.2
+        if k % 10 == 0:
+            if ccvs1_drop > 0:
+                ccvs1_drop -= 10
+            else:
+                last_ccvs1 = t
+                vs.wheel_speed_mps = Value(v, t)
+                vs.brake_switch = Value(brake, t)
+                vs.clutch_switch = Value(0, t)
+                vs.cruise_active = Value(cruise, t)
+        vs.accel_pedal_pct = Value(pedal, t)
+        torque = math.nan if cmd_kind == "cmd_nan" else tq
+        if cmd_kind == "cmd_none":
+            command = None
+        elif cmd_kind == "cmd_release":
+            command = Tsc1Command.release()
+        else:
+            command = Tsc1Command(
+                mode, speed_rpm=None if mode is OverrideMode.TORQUE_CONTROL else 1100 + 5 * tq,
+                torque_pct=None if mode is OverrideMode.SPEED_CONTROL else torque)
+        engaged_before = sup.state is SupState.ENGAGED
+        out = sup.filter(t, vs, command)
+
+        # an independent oracle of the disengage conditions
+        vv = vs.wheel_speed_mps.value
+        ours = command.torque_pct if command is not None else None
+        dd = vs.drivers_demand_torque_pct.value
+        cond = (
+            vs.brake_switch.value != 0
+            or vs.cruise_active.value != 1
+            or (pedal > 5.0 and (pedal > 30.0 or ours is None or dd is None
+                                 or not math.isfinite(ours) or dd > ours + 5.0))
+            or t - last_eec1 > cfg.eec1_stale_s
+            or t - last_ccvs1 > cfg.ccvs1_stale_s
+            or vs.controlling_sa.value not in (OWN, 0x00, 0xFE, 0xFF, None)
+            or not plan_ok or t - plan_t > cfg.plan_timeout_s
+            or command is None or command.mode is OverrideMode.NO_OVERRIDE
+            or not sup._cmd_finite(command)
+            or vv is None or not (19.0 <= vv <= 25.0)
+        )
+        cond_since = (cond_since if cond_since is not None else t) if cond else None
+
+        is_ctrl = out is not None and out.mode is not OverrideMode.NO_OVERRIDE
+        if is_ctrl:
+            n_ctrl += 1
+            # 1. no emitted TSC1 ever violates a limit
+            # rates apply between frames carrying the value; a value that (re)appears
+            # (engage, mode change) ramps from the engine's actual value
+            had = (None, None) if not engaged_before else last_fields
+            if had[0] is None:
+                ref_t = limits.clamp_torque(vs.actual_torque_pct.value)
+            if had[1] is None:
+                ref_s = limits.clamp_speed(vs.engine_speed_rpm.value)
+            dt = 0.0 if not engaged_before else t - prev_ctrl_t
+            assert limits.violations(out, ref_t, ref_s, dt) == [], (k, out)
+            if out.torque_pct is not None:
+                ref_t = out.torque_pct
+            if out.speed_rpm is not None:
+                ref_s = out.speed_rpm
+            prev_ctrl_t = t
+            last_fields = (out.torque_pct, out.speed_rpm)
+            # 2. every disengage condition ends the override within 100 ms
+            assert cond_since is None or t - cond_since < 0.1, (k, sup.last_reasons)
+            released_in_row = 0
+        else:
+            # 3. control never just goes silent: at least one mode-00 frame first
+            if prev_out is not None and prev_out.mode is not OverrideMode.NO_OVERRIDE:
+                assert out == Tsc1Command.release(), k
+            if out is not None:
+                released_in_row += 1
+                assert released_in_row <= release_frames
+            else:
+                released_in_row = 0
+        prev_out = out
+    event("engaged" if n_ctrl else "never engaged")
+
+
+KINDS = ("brake", "brake_na", "clutch", "park", "pedal", "cruise_off", "cruise_na",
+         "eec1_lost", "ccvs1_lost", "foreign", "plan_error", "plan_nan", "cmd_nan",
+         "cmd_none", "slow", "fast", "rpm_na")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@settings(max_examples=15, deadline=None, derandomize=True)
+@given(st.integers(20, 150), st.integers(1, 120), st.floats(0.0, 45.0), st.integers(1, 3))
+@example(onset_k=50, dur_k=100, torque=10.0, nrel=2)
+@example(onset_k=40, dur_k=9, torque=40.0, nrel=1)
+def test_each_condition_ends_override_within_100ms(kind, onset_k, dur_k, torque, nrel):
+    """Engaged and clean, then one condition from onset for a while, then clean again."""
+    cfg = SupervisorConfig(reengage_after_s=0.3, own_sa=OWN, release_frames=nrel)
+    sup = Supervisor(cfg)
+    VehicleState()
+    t_on, t_off = onset_k * DT, (onset_k + dur_k) * DT
+    first_release = last_ctrl_in = None
+    sup.on_plan(0.0, make_plan(0.0))
+    plan_bad = kind in ("plan_error", "plan_nan")
+    for k in range(onset_k + dur_k + 80):
+        t = k * DT
+        on = t_on <= t < t_off
+        kw = {}
+        if on:
+            kw = {"brake": dict(brake=1), "brake_na": dict(brake=None),
+                  "clutch": dict(clutch=1), "park": dict(park=1),
+                  "pedal": dict(pedal=40.0), "cruise_off": dict(cruise=0),
+                  "cruise_na": dict(cruise=None), "foreign": dict(ctrl=0x17),
+                  "slow": dict(v=17.0), "fast": dict(v=27.0),
+                  "rpm_na": dict(rpm=None)}.get(kind, {})
+        s_now = fresh_state(t, **kw)
+        if on and kind == "eec1_lost":
+            s_now.engine_speed_rpm = Value(1150.0, t_on)
+            s_now.actual_torque_pct = Value(40.0, t_on)
+        if on and kind == "ccvs1_lost":
+            s_now.wheel_speed_mps = Value(22.0, t_on)
+            s_now.brake_switch = Value(0, t_on)
+        if plan_bad and on and k == onset_k:
+            if kind == "plan_error":
+                sup.on_plan_error(t, "predictor failed")
+            else:
+                sup.on_plan(t, make_plan(t, nan=True))
+        elif not (plan_bad and on):
+            sup.on_plan(t, make_plan(t))
+        c = cmd(torque)
+        if on and kind == "cmd_nan":
+            c = cmd(math.nan)
+        if on and kind == "cmd_none":
+            c = None
+        was = sup.state
+        out = sup.filter(t, s_now, c)
+        is_ctrl = out is not None and out.mode is not OverrideMode.NO_OVERRIDE
+        # the stale kinds become a condition only once the age passes the timeout
+        timeout = {"eec1_lost": cfg.eec1_stale_s, "ccvs1_lost": cfg.ccvs1_stale_s
+                   }.get(kind)
+        t_cond = t_on + (timeout or 0.0)
+        active = on and (timeout is None or t - t_on > timeout)
+        if active and first_release is None and out == Tsc1Command.release():
+            first_release = t
+        if active:
+            assert not is_ctrl or t - t_cond <= 0.1
+            if is_ctrl:
+                last_ctrl_in = t
+        if (not on and t >= t_off and is_ctrl and was is not SupState.ENGAGED
+                and first_release is not None):
+            assert t - t_off >= cfg.reengage_after_s - 1e-9  # re-engage only after clear time
+    engaged_at_onset = onset_k * DT > cfg.reengage_after_s + DT
+    if engaged_at_onset and t_off - t_on > {"eec1_lost": 0.12, "ccvs1_lost": 0.27}.get(kind,
+                                                                                         0.0):
+        assert first_release is not None, kind
+        assert first_release - t_cond <= 0.1
+    assert last_ctrl_in is None or last_ctrl_in - t_cond <= 0.1
+
+
+def test_mode_change_ramps_new_value_from_actual():
+    sup, t = engaged()
+    run_until(sup, t, 20, fresh_state, cmd(40.0))  # torque only
+    (out,), _ = run_until(sup, t + 0.2, 1, lambda tt: fresh_state(tt, rpm=1300.0),
+                          cmd(40.0, OverrideMode.SPEED_TORQUE_LIMIT, 1900.0))
+    assert out.speed_rpm == pytest.approx(1300.0 + 20.0)  # from the actual engine speed
+    assert out.torque_pct == pytest.approx(40.0)  # torque continues from the last frame

@@ -1,0 +1,53 @@
+"""``npc demo``: outputs and their honesty (the model missing is said, never faked)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from gateway.cli import main
+from gateway.plan.predict import default_model_dir
+
+HAVE_MODEL = (default_model_dir() / "step.onnx").is_file()
+
+
+def test_demo_writes_recordings_summary_and_plot(tmp_path, capsys):
+    out = tmp_path / "demo"
+    rc = main(["demo", "--out", str(out), "--distance", "1500", "--predictor",
+               "test-double", "--json"])
+    assert rc == 0
+    for name in ("npc.mcap", "cc.mcap", "summary.json", "comparison.png"):
+        assert (out / name).stat().st_size > 1000, name
+    summary = json.loads((out / "summary.json").read_text())
+    for run in ("npc", "cc"):
+        for key in ("fuel_l_per_100km", "mean_speed_mps", "duration_s"):
+            assert summary[run][key] > 0
+        assert 1490 < summary[run]["distance_m"] < 1600
+    assert "TEST DOUBLE" in summary["npc"]["predictor"]
+    assert summary["npc"]["tsc1_frames"] > 1000 and summary["npc"]["plans"] > 10
+    printed = capsys.readouterr().out
+    assert "TEST DOUBLE" in printed and "cruise control" in printed
+    assert json.loads(printed.strip().splitlines()[-1]) == summary
+    # the recording is a gateway recording: plans and TSC1 frames replay from it
+    from replay.eval.closed_loop import recorded_outputs
+
+    rec = recorded_outputs(out / "npc.mcap")
+    assert len(rec.plans) == summary["npc"]["plans"]
+
+
+@pytest.mark.skipif(HAVE_MODEL, reason="a shipped model exists")
+def test_demo_without_shipped_model_says_so(tmp_path, capsys):
+    rc = main(["demo", "--out", str(tmp_path / "d"), "--distance", "1000"])
+    assert rc != 0
+    err = capsys.readouterr().err
+    assert "shipped model is missing" in err and "test-double" in err
+    assert not (tmp_path / "d" / "summary.json").exists()
+
+
+@pytest.mark.skipif(not HAVE_MODEL, reason="no shipped model in models/artifacts/nvformer")
+def test_demo_with_shipped_model(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--distance", "1500"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["npc"]["predictor"].startswith("onnx")

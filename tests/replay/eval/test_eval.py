@@ -1,0 +1,255 @@
+"""``npc eval``: fitting and aggregation on synthetic numbers, and a tiny run end to end."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from gateway.cli import main
+from replay.eval import table2 as ev
+
+
+def test_fit_reads_a_line_and_a_parabola() -> None:
+    v = [19.0, 20.0, 22.0, 24.0]
+    assert ev.fit_at(v, [2 * x + 3 for x in v]) == pytest.approx(46.0)
+    assert ev.fit_at(v, [0.5 * x * x - x for x in v], degree=2) == pytest.approx(
+        0.5 * 21.5 ** 2 - 21.5)
+    # least squares, not interpolation: noise averages out
+    y = [2 * x + 3 + e for x, e in zip(v, [0.1, -0.1, -0.1, 0.1], strict=True)]
+    assert ev.fit_at(v, y) == pytest.approx(46.0, abs=0.05)
+
+
+def test_fit_degree_follows_the_points() -> None:
+    v5 = [19.0, 20.0, 21.0, 22.0, 24.0]
+    par = [0.5 * x * x for x in v5]
+    assert ev.fit_at(v5, par, degree=0) == pytest.approx(0.5 * 21.5 ** 2)  # auto: quadratic
+    assert ev.fit_at(v5[:3], par[:3], degree=0) != pytest.approx(0.5 * 21.5 ** 2)  # linear
+    assert ev.fit_at([21.0], [30.0]) == 30.0
+    assert ev.fit_at([21.0, 21.0], [30.0, 32.0]) == 31.0  # one distinct speed: the mean
+    assert ev.fit_at([20.0, 23.0], [30.0, 33.0], degree=2) == pytest.approx(31.5)
+    assert ev.fit_at([20.0, float("nan"), 23.0], [30.0, 1.0, 33.0]) == pytest.approx(31.5)
+    assert math.isnan(ev.fit_at([], []))
+
+
+def _rows(method: str, road: str, fuel_at, targets=(20.0, 21.0, 23.0), bias=0.2,
+          status="ok") -> list[dict]:
+    out = []
+    for vt in targets:
+        v = vt + bias
+        out.append({"method": method, "road": road, "v_target": vt, "mean_speed_mps": v,
+                    "fuel_l_per_100km": fuel_at(v), "status": status, "engaged_share": 0.9})
+    return out
+
+
+def test_aggregate_averages_savings_and_gap() -> None:
+    rows = []
+    lines = {"pcc": (30.0, 40.0), "cc": (31.0, 42.0), "oracle": (28.0, 37.0),
+             "npc_nvformer": (29.0, 39.0)}
+    for m, (a, b) in lines.items():
+        rows += _rows(m, "r1", lambda v, a=a: a + 2.0 * (v - 21.5))
+        rows += _rows(m, "r2", lambda v, b=b: b + 1.0 * (v - 21.5), bias=-0.4)
+    s = ev.aggregate(rows, ("pcc", "cc", "oracle", "npc_nvformer", "npc_lstm"),
+                     missing={"npc_lstm": "model artifact missing"})
+    assert s["pcc"].fuel_l_per_100km == pytest.approx(35.0)
+    assert s["cc"].fuel_l_per_100km == pytest.approx(36.5)
+    assert s["npc_nvformer"].fuel_l_per_100km == pytest.approx(34.0)
+    assert s["pcc"].speed_diff == pytest.approx(0.3)  # mean of |0.2| and |-0.4|
+    assert s["pcc"].speed_bias == pytest.approx(-0.1)
+    assert s["pcc"].cost == pytest.approx(35.03)
+    assert s["npc_nvformer"].saving_vs_pcc_pct == pytest.approx(100 * 1.0 / 35.0)
+    assert s["npc_nvformer"].saving_vs_cc_pct == pytest.approx(100 * 2.5 / 36.5)
+    assert s["npc_nvformer"].gap_to_oracle_pct == pytest.approx(100 * 1.5 / 32.5)
+    assert s["oracle"].gap_to_oracle_pct == pytest.approx(0.0)
+    assert s["npc_lstm"].missing == "model artifact missing"
+    assert s["npc_lstm"].fuel_l_per_100km is None
+    assert s["pcc"].roads == 2 and s["pcc"].runs == 6
+    table = ev.markdown_table(s, "t")
+    assert "missing: model artifact missing" in table and "| PCC | 35.00 |" in table
+    js = ev.json_methods(s)
+    assert set(js["pcc"]) >= {"fuel_l_per_100km", "speed_diff", "cost"}
+    assert js["npc_lstm"]["fuel_l_per_100km"] is None and "missing" in js["npc_lstm"]
+
+
+def test_aggregate_compares_on_common_roads_only() -> None:
+    rows = _rows("pcc", "r1", lambda v: 30.0) + _rows("pcc", "r2", lambda v: 50.0)
+    rows += _rows("cc", "r1", lambda v: 33.0)
+    rows += _rows("cc", "r2", lambda v: 99.0, status="error")
+    s = ev.aggregate(rows, ("pcc", "cc"))
+    assert s["pcc"].roads == 1 and s["pcc"].fuel_l_per_100km == pytest.approx(30.0)
+    assert s["cc"].failed_runs == 3
+    assert s["pcc"].per_road["r2"]["fuel"] == pytest.approx(50.0)  # kept per road
+    assert s["pcc"].saving_vs_cc_pct == pytest.approx(100 * 3.0 / 33.0)
+
+
+def test_method_without_runs_is_missing_not_zero() -> None:
+    s = ev.aggregate(_rows("pcc", "r1", lambda v: 30.0), ("pcc", "oracle"))
+    assert s["oracle"].missing == "no completed runs"
+    assert s["pcc"].gap_to_oracle_pct is None
+
+
+def test_eval_trucks_are_outside_the_fleet() -> None:
+    from replay.truck.fleet import paper_fleet
+
+    fleet = paper_fleet(0)
+    loads = [t.gross_mass_kg for t in fleet.trips]
+    a, b = ev.eval_truck(0), ev.eval_truck(1)
+    for t in (a, b):
+        assert t.gross_mass_kg > max(loads) or t.gross_mass_kg < min(loads)
+        assert t.meta["vary_seed"] not in fleet.truck_seeds
+    assert a.cda_m2 != b.cda_m2
+    est = ev.pcc_mass_estimate(0, a.gross_mass_kg, 8.5)
+    assert 0.04 < abs(est / a.gross_mass_kg - 1.0) < 0.13
+
+
+def test_tiny_evaluation_end_to_end(tmp_path) -> None:
+    cfg = ev.EvalConfig(methods=("pcc", "cc", "oracle", "npc_nvformer"), roads=("crest",),
+                        targets=(20.5, 22.5), distance_m=700.0, approach_m=600.0, jobs=1,
+                        progress=False, model_dir=str(tmp_path / "no-model"))
+    res = ev.evaluate(cfg, tmp_path / "out", "tiny")
+    ok = [r for r in res.rows if r["status"] == "ok"]
+    assert len(ok) == 6, res.rows
+    for r in ok:
+        assert 600.0 < r["distance_m"] < 800.0 and r["fuel_l"] > 0.0
+        if r["method"] != "cc":
+            assert r["plans"] >= 5
+    assert res.summary["npc_nvformer"].missing.startswith("model artifact")
+    assert res.summary["oracle_dp"].fuel_l_per_100km is not None  # the DP's own bound
+    js = res.to_json()
+    assert set(js["methods"]) == set(cfg.methods) and "oracle_dp" in js
+    for m in ("pcc", "cc", "oracle"):
+        assert res.summary[m].fuel_l_per_100km is not None
+    out = tmp_path / "out"
+    assert (out / "table.md").read_text().count("| PCC |") == 1
+    assert (out / "summary.png").stat().st_size > 0
+    assert (out / "plots" / "crest.png").exists()
+    with (out / "runs.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == 6
+    series = sorted((out / "runs").glob("*.csv"))
+    assert len(series) == 6
+    with series[0].open() as fh:
+        head = next(csv.reader(fh))
+    assert {"s", "v", "fuel_l", "engaged"} <= set(head)
+    doc = json.loads((out / "summary.json").read_text())
+    assert doc["methods"]["npc_nvformer"]["fuel_l_per_100km"] is None
+
+
+def test_cli_json_last_line(tmp_path, capsys) -> None:
+    rc = main(["eval", "--scenarios", "flat", "--speeds", "21,22", "--distance", "400",
+               "--approach", "0", "--jobs", "1", "--methods", "cc,pcc", "--json", "--no-progress",
+               "--no-plots", "--out", str(tmp_path)])
+    assert rc == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    doc = json.loads(last)
+    assert set(doc["methods"]) == {"cc", "pcc"}
+    assert np.isfinite(doc["methods"]["pcc"]["fuel_l_per_100km"])
+
+
+def test_cli_rejects_unknown_names(tmp_path) -> None:
+    assert main(["eval", "--methods", "magic", "--out", str(tmp_path)]) != 0
+    assert main(["eval", "--scenarios", "atlantis", "--out", str(tmp_path)]) != 0
+    assert main(["eval", "--approach", "-5", "--out", str(tmp_path)]) != 0
+    assert main(["eval", "--approach", "50000", "--out", str(tmp_path)]) != 0
+
+
+def test_subset_keeps_each_scenario_on_its_truck() -> None:
+    from replay.truck.scenarios import scenario_names
+
+    names = scenario_names()
+    cfg = ev.EvalConfig(methods=("cc",), targets=(21.0,))
+    full = {s.road: s.road_index for s in ev.specs_for(cfg, names, ("cc",), None)}
+    sub = ev.specs_for(cfg, ("crest", "flat"), ("cc",), None)
+    assert [s.road_index for s in sub] == [full["crest"], full["flat"]]
+    assert all(s.approach_m == ev.APPROACH_M for s in sub)
+
+
+def test_the_approach_is_driven_but_not_measured() -> None:
+    cold = ev.run_one(ev.RunSpec("pcc", "crest", 21.0, 5, distance_m=600.0, approach_m=0.0))
+    warm = ev.run_one(ev.RunSpec("pcc", "crest", 21.0, 5, distance_m=600.0,
+                                 approach_m=1_500.0))
+    for row in (cold, warm):
+        assert row["status"] == "ok", row
+        assert 590.0 < row["distance_m"] < 640.0 and row["plans"] >= 5
+    # the same 600 m measured after a different start: close, not identical
+    assert warm["fuel_l"] != cold["fuel_l"]
+    assert warm["fuel_l"] == pytest.approx(cold["fuel_l"], rel=0.5)
+
+
+def test_npc_method_drives_with_an_exported_model(tmp_path) -> None:
+    """The NPC path of the evaluation with an (untrained) exported model: it must drive,
+    plan and be reported like any other method (the shipped models are used by default)."""
+    pytest.importorskip("torch")
+    from models.dataset import DatasetConfig, build_windows
+    from models.export import export_checkpoint
+    from tests.model_fixtures import random_checkpoint
+    from tests.synthetic_trips import synthetic_trips
+
+    windows = build_windows(synthetic_trips(2, 1, 8.0, seed=2), DatasetConfig(stride=5))
+
+    export_checkpoint(random_checkpoint("lstm", windows, seed=3), tmp_path / "lstm")
+    cfg = ev.EvalConfig(methods=("npc_lstm",), roads=("flat",), targets=(21.0,),
+                        distance_m=600.0, approach_m=0.0, jobs=1, progress=False, plots=False,
+                        write_series=False, model_dir=str(tmp_path / "lstm"))
+    res = ev.evaluate(cfg, None, "npc")
+    (row,) = res.rows
+    assert row["status"] == "ok", row
+    assert row["plans"] >= 5 and 550.0 < row["distance_m"] < 700.0
+    assert res.summary["npc_lstm"].fuel_l_per_100km is not None
+
+
+def test_oracle_bound_rows_never_narrow_the_comparison() -> None:
+    rows = _rows("pcc", "r1", lambda v: 30.0) + _rows("pcc", "r2", lambda v: 40.0)
+    for road, forced in (("r1", 0), ("r2", 3)):
+        for r in _rows("oracle", road, lambda v: 29.0):
+            r.update(oracle_dp_l_per_100km=27.0, oracle_dp_mean_speed_mps=r["mean_speed_mps"],
+                     oracle_dp_forced_moves=forced)
+            rows.append(r)
+    dp = ev.oracle_dp_rows(rows)
+    assert {r["road"] for r in dp} == {"r1"}  # r2's bound is not drivable: left out
+    s = ev.aggregate(rows + dp, ("pcc", "oracle", "oracle_dp"))
+    assert s["pcc"].roads == 2 and s["pcc"].gap_to_oracle_pct == pytest.approx(
+        100 * (35.0 - 29.0) / 29.0)
+    assert s["oracle_dp"].missing == "not available on 1 of 2 roads (r2)"
+    assert s["oracle_dp"].fuel_l_per_100km is None
+    full = ev.aggregate([r for r in rows + dp if r["road"] == "r1"],
+                        ("pcc", "oracle", "oracle_dp"))
+    assert full["oracle_dp"].fuel_l_per_100km == pytest.approx(27.0)
+
+
+def test_set_overrides_reach_the_gateway_and_bad_keys_fail_early(tmp_path, capsys) -> None:
+    spec = ev.RunSpec("pcc", "flat", 21.0, 0, distance_m=500.0, approach_m=0.0,
+                      overrides=(("planner.continuity_band_mps", 0.0),))
+    row = ev.run_one(spec)
+    assert row["status"] == "ok" and row["plans"] >= 5
+    bad = ev.run_one(ev.RunSpec("pcc", "flat", 21.0, 0, distance_m=300.0, approach_m=0.0,
+                                overrides=(("planner.indifference", 0.9),)))
+    assert bad["status"] == "error" and "indifference" in bad["detail"]
+    # the CLI checks the overrides before driving anything
+    assert main(["eval", "--set", "planner.nope=1", "--out", str(tmp_path)]) != 0
+    assert main(["eval", "--set", "planner.indifference=0.9", "--out", str(tmp_path)]) != 0
+    rc = main(["eval", "--scenarios", "flat", "--speeds", "21", "--distance", "300",
+               "--approach", "0", "--jobs", "1", "--methods", "cc,pcc", "--json",
+               "--no-progress", "--no-plots", "--set", "planner.indifference=0",
+               "--out", str(tmp_path / "ok")])
+    assert rc == 0
+
+
+def test_an_impossible_approach_is_an_error_row() -> None:
+    for a in (-1.0, 50_000.0):
+        row = ev.run_one(ev.RunSpec("cc", "flat", 21.0, 0, distance_m=200.0, approach_m=a))
+        assert row["status"] == "error" and "approach" in row["detail"]
+
+
+def test_worker_processes_give_the_serial_results(tmp_path, capsys) -> None:
+    """--jobs 2 runs in spawned workers (replay.workers) and must change nothing."""
+    docs = []
+    for jobs in ("1", "2"):
+        rc = main(["eval", "--scenarios", "flat", "--speeds", "21,22", "--distance", "400",
+                   "--approach", "0", "--jobs", jobs, "--methods", "cc,pcc", "--json",
+                   "--no-progress", "--no-plots", "--out", str(tmp_path / jobs)])
+        assert rc == 0
+        docs.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1]))
+    assert docs[0]["methods"] == docs[1]["methods"]
