@@ -308,78 +308,113 @@ class Plant:
         clutch_pressed: bool = False,
     ) -> PlantState:
         """Advance by ``dt`` [s]. ``demand``: an :class:`EngineDemand`, or a float
-        accelerator-pedal demand [% of reference torque]. ``brake``/``retarder``: 0..1."""
+        accelerator-pedal demand [% of reference torque]. ``brake``/``retarder``: 0..1.
+
+        The steps: clutch and gear state, engine (resolve the demand, deliver torque and
+        fuel in the present clutch state), driveline (torque at the wheel and its losses),
+        longitudinal forces and the integrator, then the energy ledger and the new state.
+        """
         if not dt > 0.0:
             raise ConfigError(f"time step must be > 0 s, got {dt}")
         if not isinstance(demand, EngineDemand):
             demand = EngineDemand.pedal(float(demand))
         brake = 0.0 if brake < 0.0 else (1.0 if brake > 1.0 else float(brake))
         retarder = 0.0 if retarder < 0.0 else (1.0 if retarder > 1.0 else float(retarder))
-        p = self.params
-        gb = self.gearbox
-        eng = self.engine
-        dyn = self.dyn
-        led = self.energy
         v = self.v
         slope = self._road.slope_at(self.s)
-        sin_t = math.sin(slope)
-        cos_t = math.cos(slope)
-        m = dyn.m
-        f_roll = m * G * p.c_rr * cos_t if v > 0.0 else 0.0
-        f_grade = m * G * sin_t
-        gb.advance(dt)
-        shifting = gb.shift_left_s > 0.0
-        p_aux = self._p_aux
-        idle = self._idle
+        self.gearbox.advance(dt)
+        n_wheel = self._settle_gear(v, slope)
+        target, mode, driver_nm = self.engine.resolve(
+            demand, max(n_wheel if self.locked else max(self.rpm, self._idle), self._idle), dt
+        )
+        n_wheel, shifting = self._clutch_and_shift(
+            v, slope, n_wheel, demand, target, driver_nm, clutch_pressed
+        )
+        e = self._engine_step(dt, v, n_wheel, target, mode, shifting, clutch_pressed)
+        rpm, t_e, fuel, mode = e[0], e[1], e[2], e[3]
+        t_wheel, gear_loss_w, axle_loss_w = self._driveline(v, e[4], e[5], shifting,
+                                                            clutch_pressed)
+        f = self._forces(v, slope, t_wheel, brake, retarder)
+        m_eq = self.dyn.equivalent_mass(e[7])
+        v_new, ds = integrate(v, dt, m_eq, f[5], self.dyn.k_air)
+        self._book(dt, v, v_new, ds, m_eq, e, f, gear_loss_w, axle_loss_w)
+        self.fuel_l += fuel / self._rho * dt / 3600.0
+        self.t += dt
+        self.s += ds
+        a = (v_new - v) / dt
+        self.v = v_new
+        if self.locked and not shifting:
+            self.rpm = max(self._idle, self.gearbox.rpm_in_gear(v_new, self.gearbox.gear))
+        else:
+            self.rpm = rpm
+        self.state = self._make_state(
+            a, demand, brake, retarder, clutch_pressed, t_e, fuel, mode, driver_nm, slope,
+            f[4], rpm,
+        )
+        return self.state
 
+    def _settle_gear(self, v: float, slope: float) -> float:
+        """Gearbox input speed [rpm] at ``v``; with the clutch open and no shift running,
+        first the launch gear (standing) or the gear that keeps the engine above idle."""
+        gb = self.gearbox
         n_wheel = gb.rpm_in_gear(v, gb.gear)
-        # --- clutch / gear state ---------------------------------------------------
-        if not shifting and not self.locked and v < V_START:
-            gb.gear = gb.start_gear(m, slope)
-            gb.from_gear = gb.gear
-            n_wheel = gb.rpm_in_gear(v, gb.gear)
-        elif not shifting and not self.locked and n_wheel < idle:
+        if gb.shift_left_s > 0.0 or self.locked:
+            return n_wheel
+        if v < V_START:
+            gb.gear = gb.start_gear(self.dyn.m, slope)
+        elif n_wheel < self._idle:
             gb.gear = self._gear_for_speed(v)
-            gb.from_gear = gb.gear
-            n_wheel = gb.rpm_in_gear(v, gb.gear)
+        else:
+            return n_wheel
+        gb.from_gear = gb.gear
+        return gb.rpm_in_gear(v, gb.gear)
 
-        rpm_for_demand = n_wheel if self.locked else max(self.rpm, idle)
-        target, mode, driver_nm = eng.resolve(demand, max(rpm_for_demand, idle), dt)
-        wants_torque = target > 0.0
-
+    def _clutch_and_shift(
+        self, v: float, slope: float, n_wheel: float, demand: EngineDemand, target: float,
+        driver_nm: float, clutch_pressed: bool,
+    ) -> tuple[float, bool]:
+        """Open the clutch where the engine would stall or is not asked for torque near
+        idle; choose the gear while driving with the clutch closed. -> (n_wheel, shifting)"""
+        gb = self.gearbox
+        idle = self._idle
+        shifting = gb.shift_left_s > 0.0
         if clutch_pressed or (
             self.locked
-            and (n_wheel < idle - 5.0 or (not wants_torque and n_wheel < idle + 40.0))
+            and (n_wheel < idle - 5.0 or (not target > 0.0 and n_wheel < idle + 40.0))
         ):
             self.locked = False
-        # gear selection (only while driving with the clutch closed)
-        if self.locked and not shifting and not clutch_pressed:
-            # the shift map reads the torque the engine is asked for: the driver's /
-            # cruise demand (capped by the engine's limits), or, while a TSC1 controls the
-            # engine's torque (torque control, torque limit), that request -- a cruise
-            # control that is overridden does not drive the gear choice (an ACC or PCC
-            # slowing the truck must not cause downshifts). Under speed control (a
-            # governed engine speed) the driver's demand, as before.
-            ov = demand.override
-            if ov == OverrideMode.NO_OVERRIDE:
-                drv = min(driver_nm, target)
-            elif ov == OverrideMode.SPEED_CONTROL:
-                drv = driver_nm
-            else:
-                drv = target
-            g = gb.select(v, drv, dyn.road_force(v, slope), eng.actual_nm)
-            if g != gb.gear:
-                gb.begin_shift(g)
-                shifting = True
-                n_wheel = gb.rpm_in_gear(v, g)
-        i_g = p.gearbox.ratios[gb.gear - 1]
-        i_a = p.gearbox.axle_ratio
-        r = p.wheel_radius_m
+        if not self.locked or shifting or clutch_pressed:
+            return n_wheel, shifting
+        # the shift map reads the torque the engine is asked for: the driver's / cruise
+        # demand (capped by the engine's limits), or, while a TSC1 controls the engine's
+        # torque (torque control, torque limit), that request -- a cruise control that is
+        # overridden does not drive the gear choice (an ACC or PCC slowing the truck must
+        # not cause downshifts). Under speed control (a governed engine speed) the
+        # driver's demand, as before.
+        ov = demand.override
+        if ov == OverrideMode.NO_OVERRIDE:
+            drv = min(driver_nm, target)
+        elif ov == OverrideMode.SPEED_CONTROL:
+            drv = driver_nm
+        else:
+            drv = target
+        g = gb.select(v, drv, self.dyn.road_force(v, slope), self.engine.actual_nm)
+        if g != gb.gear:
+            gb.begin_shift(g)
+            return gb.rpm_in_gear(v, g), True
+        return n_wheel, shifting
 
-        t_in = 0.0  # torque into the gearbox
-        n_in = n_wheel
-        clutch_loss_w = 0.0
-        overall: float | None = None
+    def _engine_step(
+        self, dt: float, v: float, n_wheel: float, target: float, mode: int, shifting: bool,
+        clutch_pressed: bool,
+    ) -> _EngineStep:
+        """Engine speed, torque and fuel in the clutch state of this step: shifting
+        (synchronising), locked (driving), slipping (launch) or idling."""
+        p = self.params
+        eng = self.engine
+        gb = self.gearbox
+        idle = self._idle
+        p_aux = self._p_aux
         if shifting:
             # clutch open, the engine synchronises to the new gear under transmission control
             # (torque ramp-down, open, synchronise, close -- within the shift time): the
@@ -389,73 +424,89 @@ class Plant:
             rpm = max(idle, n_from + (n_wheel - n_from) * frac)
             t_sync = p.engine.inertia_kgm2 * (rpm - self.rpm) * RPM_TO_RAD / dt
             t_e, fuel = eng.force(p_aux / (rpm * RPM_TO_RAD) + t_sync, rpm)
-            mode = int(TorqueMode.TRANSMISSION)
             self.locked = True  # re-engages when the shift ends
-        elif self.locked:
+            return rpm, t_e, fuel, int(TorqueMode.TRANSMISSION), 0.0, n_wheel, 0.0, None
+        if self.locked:
             rpm = max(n_wheel, idle - 5.0)
             t_e, fuel = eng.deliver(target, rpm, dt)
-            t_in = t_e - p_aux / (rpm * RPM_TO_RAD)
-            overall = i_g * i_a
-        elif wants_torque and not clutch_pressed:
+            overall = p.gearbox.ratios[gb.gear - 1] * p.gearbox.axle_ratio
+            return rpm, t_e, fuel, mode, t_e - p_aux / (rpm * RPM_TO_RAD), n_wheel, 0.0, overall
+        if target > 0.0 and not clutch_pressed:
             # launch: the clutch slips while the engine holds a launch speed
             n_launch = gb.launch_rpm(max(target, 0.0), max(self.rpm, idle))
             rpm = max(n_launch, n_wheel)
             t_e, fuel = eng.deliver(target, rpm, dt)
             t_in = max(0.0, t_e - p_aux / (rpm * RPM_TO_RAD))
-            clutch_loss_w = t_in * (rpm - n_wheel) * RPM_TO_RAD
             if n_wheel >= rpm - 1.0:
                 self.locked = True
-        else:
-            rpm = idle
-            t_e, fuel = eng.idle(p_aux / (idle * RPM_TO_RAD), dt)
-            if not wants_torque:
-                mode = int(TorqueMode.LOW_IDLE)
+            return rpm, t_e, fuel, mode, t_in, n_wheel, t_in * (rpm - n_wheel) * RPM_TO_RAD, None
+        t_e, fuel = eng.idle(p_aux / (idle * RPM_TO_RAD), dt)
+        mode = mode if target > 0.0 else int(TorqueMode.LOW_IDLE)
+        return idle, t_e, fuel, mode, 0.0, n_wheel, 0.0, None
 
-        # --- driveline --------------------------------------------------------------
-        t_wheel = 0.0
-        gear_loss_w = axle_loss_w = 0.0
-        if v > 0.0 or t_in > 0.0:
-            if shifting or (not self.locked and t_in <= 0.0) or clutch_pressed:
-                n_ax = v * i_a / r / RPM_TO_RAD
-                l_a = p.gearbox.axle_loss.loss(n_ax, 0.0) if v > 0.0 else 0.0
-                t_wheel = -i_a * l_a
-                axle_loss_w = l_a * n_ax * RPM_TO_RAD
-            else:
-                l_g = p.gearbox.losses[gb.gear - 1].loss(n_in, t_in)
-                t_gb = i_g * (t_in - l_g)
-                n_ax = n_in / i_g
-                l_a = p.gearbox.axle_loss.loss(n_ax, t_gb)
-                t_wheel = i_a * (t_gb - l_a)
-                gear_loss_w = l_g * n_in * RPM_TO_RAD
-                axle_loss_w = l_a * n_ax * RPM_TO_RAD
-        f_trac = t_wheel / r
+    def _driveline(
+        self, v: float, t_in: float, n_in: float, shifting: bool, clutch_pressed: bool
+    ) -> tuple[float, float, float]:
+        """Torque ``t_in`` [Nm] into the gearbox at ``n_in`` [rpm] -> (torque at the wheels
+        [Nm], gearbox loss [W], axle loss [W])."""
+        if not (v > 0.0 or t_in > 0.0):
+            return 0.0, 0.0, 0.0
+        p = self.params
+        i_a = p.gearbox.axle_ratio
+        if shifting or (not self.locked and t_in <= 0.0) or clutch_pressed:
+            n_ax = v * i_a / p.wheel_radius_m / RPM_TO_RAD
+            l_a = p.gearbox.axle_loss.loss(n_ax, 0.0) if v > 0.0 else 0.0
+            return -i_a * l_a, 0.0, l_a * n_ax * RPM_TO_RAD
+        gear = self.gearbox.gear
+        i_g = p.gearbox.ratios[gear - 1]
+        l_g = p.gearbox.losses[gear - 1].loss(n_in, t_in)
+        t_gb = i_g * (t_in - l_g)
+        n_ax = n_in / i_g
+        l_a = p.gearbox.axle_loss.loss(n_ax, t_gb)
+        return i_a * (t_gb - l_a), l_g * n_in * RPM_TO_RAD, l_a * n_ax * RPM_TO_RAD
+
+    def _forces(
+        self, v: float, slope: float, t_wheel: float, brake: float, retarder: float
+    ) -> _Forces:
+        """Longitudinal forces [N] but air drag (the integrator takes that exactly)."""
+        dyn = self.dyn
+        m = dyn.m
+        f_roll = m * G * self.params.c_rr * math.cos(slope) if v > 0.0 else 0.0
+        f_grade = m * G * math.sin(slope)
+        f_trac = t_wheel / self.params.wheel_radius_m
         f_brake = dyn.brake_force(brake)
         f_ret = dyn.retarder_force(v, retarder)
-        m_eq = dyn.equivalent_mass(overall)
         if v > 0.0:
             f_other = f_trac - f_roll - f_grade - f_brake - f_ret
         else:  # standstill: the brakes hold up to their force, no rolling backwards
             push = f_trac - f_grade
             f_other = push - f_brake if push > f_brake else min(push, 0.0)
-        v_new, ds = integrate(v, dt, m_eq, f_other, dyn.k_air)
+        return f_trac, f_roll, f_grade, f_brake, f_ret, f_other
 
-        # --- bookkeeping ------------------------------------------------------------
+    def _book(
+        self, dt: float, v: float, v_new: float, ds: float, m_eq: float, e: _EngineStep,
+        f: _Forces, gear_loss_w: float, axle_loss_w: float,
+    ) -> None:
+        """The energy ledger of one step."""
+        led = self.energy
+        rpm, t_e, fuel, _, _, _, clutch_loss_w, overall = e
+        f_trac, f_roll, f_grade, f_brake, f_ret, f_other = f
         omega_e = rpm * RPM_TO_RAD
         if overall is None:  # declutched: the engine's inertia is not in m_eq
             w_prev = self.rpm * RPM_TO_RAD
-            j_e = p.engine.inertia_kgm2
+            j_e = self.params.engine.inertia_kgm2
             led.engine_inertia += 0.5 * j_e * (omega_e * omega_e - w_prev * w_prev)
         led.fuel += fuel / 3600.0 * dt * self._lhv_j_per_g
         w_e = t_e * omega_e * dt
         led.engine += w_e
         if w_e > 0.0:
             led.engine_positive += w_e
-        led.aux += p_aux * dt
+        led.aux += self._p_aux * dt
         led.gear_loss += gear_loss_w * dt
         led.axle_loss += axle_loss_w * dt
         led.clutch_loss += clutch_loss_w * dt
         led.wheel += f_trac * ds
-        f_air = dyn.k_air * v * v_new
+        f_air = self.dyn.k_air * v * v_new
         if v_new > 0.0 or v > 0.0:
             # when the speed was clamped at 0 the ledger books the stop to the brakes
             led.air += f_air * ds
@@ -467,17 +518,13 @@ class Plant:
             led.brake += f_brake * ds
             # a clamped stop (speed would go below 0): the rest is held by the brakes
             led.hold += (f_other - f_air) * ds - ke
-        self.fuel_l += fuel / self._rho * dt / 3600.0
-        self.t += dt
-        self.s += ds
-        a = (v_new - v) / dt
-        self.v = v_new
-        if self.locked and not shifting:
-            self.rpm = max(idle, gb.rpm_in_gear(v_new, gb.gear))
-        else:
-            self.rpm = rpm
-        self.state = self._make_state(
-            a, demand, brake, retarder, clutch_pressed, t_e, fuel, mode, driver_nm, slope, f_ret,
-            rpm,
-        )
-        return self.state
+
+
+# What the engine did in one step: engine speed [rpm], torque [Nm], fuel flow [g/h], SPN 899
+# torque mode, torque into the gearbox [Nm], gearbox input speed [rpm], slip loss of a
+# launch [W], gear x axle ratio with the clutch closed (else None). Plain tuples: the
+# plant steps every 10 ms of simulated time, and a tuple is the cheapest record.
+_EngineStep = tuple[float, float, float, int, float, float, float, float | None]
+# Longitudinal forces of one step [N] (air drag is the integrator's): traction, rolling,
+# grade, brake, retarder, and their sum as the integrator takes it (standstill hold applied).
+_Forces = tuple[float, float, float, float, float, float]
