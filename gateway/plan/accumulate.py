@@ -33,6 +33,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntFlag
+from typing import Any
 
 import numpy as np
 
@@ -396,99 +397,48 @@ def accumulate_arrays(
     (``*_t``; default ``t``, i.e. every row is a fresh sample). Results equal the
     streaming path bit for bit (tested). Use ``rows_from_signals`` to build rows from
     per-signal series at their own bus rates.
+
+    The steps: accept update times as ``update()`` does, hold each signal, integrate
+    distance, torque, engine speed and fuel over the intervals, find where the distance
+    crosses each ``ds`` boundary, then the segments' values and flags.
     """
     cfg = config or AccumulatorConfig()
     cnt = counts if counts is not None else AccumulatorCounts()
     t = np.asarray(t, dtype=np.float64).reshape(-1)
-    n = t.shape[0]
-    cols = []
-    for name, x, xt in (("v", v, v_t), ("T", T, T_t), ("S", S, S_t), ("fuel_rate", fuel_rate,
-                                                                      fuel_t)):
-        x = np.asarray(x, dtype=np.float64).reshape(-1)
-        xt = t if xt is None else np.asarray(xt, dtype=np.float64).reshape(-1)
-        if x.shape[0] != n or xt.shape[0] != n:
-            raise InputFormatError(f"accumulate_arrays: {name} has {x.shape[0]} rows "
-                                   f"(times {xt.shape[0]}), t has {n}")
-        cols.append((x, xt))
-    # drop non-finite and out-of-order update times exactly like update() does
-    finite_t = np.isfinite(t)
-    tf = np.where(finite_t, t, -np.inf)
-    prev_max = np.concatenate(([-np.inf], np.maximum.accumulate(tf)[:-1])) if n else tf
-    accept = finite_t & (tf >= prev_max)
-    cnt.dropped_bad_time += int(np.count_nonzero(~finite_t))
-    cnt.dropped_out_of_order += int(np.count_nonzero(finite_t & ~accept))
+    cols = _columns(t, (("v", v, v_t), ("T", T, T_t), ("S", S, S_t),
+                        ("fuel_rate", fuel_rate, fuel_t)))
+    accept = _accepted_times(t, cnt)
     t = t[accept]
     n = t.shape[0]
     cnt.updates += n
     if n < 2:
         return _empty()
-    ranges = ((0.0, cfg.v_max_mps), cfg.torque_range_pct, cfg.speed_range_rpm,
-              cfg.fuel_range_lph)
-    held = []
-    for (x, xt), (lo, hi) in zip(cols, ranges, strict=True):
-        h = _held(x[accept], xt[accept], lo, hi)
-        cnt.rejected_values += h[3]
-        cnt.late_values += h[4]
-        held.append(h[:3])
-    (hv, tv, mv), (hT, tT, mT), (hS, tS, mS), (hF, tF, mF) = held
-
-    t0, t1 = t[:-1], t[1:]
-    dt = t1 - t0
-    pos = dt > 0
-    st = cfg.stale_s
-    missing = (mv | mT | mS | mF)[:-1] & pos
-    stale = ((t1 - tv[:-1] > st) | (t1 - tT[:-1] > st) | (t1 - tS[:-1] > st)
-             | (t1 - tF[:-1] > st)) & pos
-    cnt.missing_intervals += int(np.count_nonzero(missing))
-    cnt.stale_intervals += int(np.count_nonzero(stale))
-    iflags = np.where(missing, int(Flag.MISSING), 0) | np.where(stale, int(Flag.STALE), 0)
-
-    dt_eff = np.where(pos, np.minimum(dt, np.maximum(0.0, (tv[:-1] + cfg.speed_hold_s) - t0)),
-                      0.0)
-    cnt.distance_not_integrated_s += float(np.sum(np.where(pos, dt - dt_eff, 0.0)))
-    vi = hv[:-1]
-    ds = vi * dt_eff
-    cnt.standstill_s += float(np.sum(np.where(pos & (ds <= 0), dt, 0.0)))
-    dtp = np.where(pos, dt, 0.0)
-    s = np.concatenate(([0.0], np.cumsum(ds)))
-    ct = np.concatenate(([0.0], np.cumsum(hT[:-1] * dtp)))
-    cs = np.concatenate(([0.0], np.cumsum(hS[:-1] * dtp)))
-    cf = np.concatenate(([0.0], np.cumsum((hF[:-1] * dtp) / 3600.0)))
+    (hv, tv, mv), (hT, tT, mT), (hS, tS, mS), (hF, tF, mF) = _held_columns(cols, accept,
+                                                                          cfg, cnt)
+    pos = (t[1:] - t[:-1]) > 0
+    iflags = _interval_flags(t, pos, (mv | mT | mS | mF)[:-1], (tv, tT, tS, tF), cfg, cnt)
+    vi, ds, s, ct, cs, cf = _integrals(t, pos, hv, tv, hT[:-1], hS[:-1], hF[:-1], cfg, cnt)
     k = np.floor(s / cfg.ds).astype(np.int64)
     crossings = k[1:] - k[:-1]
     total = int(crossings.sum())
     if total == 0:
         return _empty()
+    # segment ends: interval ib of each crossing, boundary distance b, time tb
     ib = np.repeat(np.arange(n - 1), crossings)
     first = np.cumsum(crossings) - crossings
-    j = k[ib] + 1 + (np.arange(total) - np.repeat(first, crossings))
-    b = j * cfg.ds
+    b = (k[ib] + 1 + (np.arange(total) - np.repeat(first, crossings))) * cfg.ds
     vb = vi[ib]
     tau = (b - s[ib]) / vb
-    tb = t0[ib] + tau
-    ctb = ct[ib] + hT[:-1][ib] * tau
-    csb = cs[ib] + hS[:-1][ib] * tau
-    cfb = cf[ib] + (hF[:-1][ib] * tau) / 3600.0
-
-    moving = np.flatnonzero(ds > 0)
-    v_first = vi[moving[0]]
-    v_prev = np.concatenate(([v_first], vb[:-1]))
+    tb = t[:-1][ib] + tau
     tb_prev = np.concatenate(([t[0]], tb[:-1]))
     dur = tb - tb_prev
-    d_ct = ctb - np.concatenate(([0.0], ctb[:-1]))
-    d_cs = csb - np.concatenate(([0.0], csb[:-1]))
-    d_cf = cfb - np.concatenate(([0.0], cfb[:-1]))
-    a, Tm, Sm, f = _segment_values(cfg.ds, vb, v_prev, dur, d_ct, d_cs, d_cf,
-                                   hT[:-1][ib], hS[:-1][ib])
-    # flags: OR over the intervals each segment overlaps ([ib_prev, ib])
-    ib_prev = np.concatenate(([0], ib[:-1]))
-    flags = np.zeros(total, dtype=np.int64)
-    for bit in (Flag.MISSING, Flag.STALE):
-        c = np.concatenate(([0], np.cumsum((iflags & int(bit)) != 0)))
-        flags |= np.where(c[ib + 1] - c[ib_prev] > 0, int(bit), 0)
-    slow = dur > cfg.max_segment_s
-    cnt.slow_segments += int(np.count_nonzero(slow))
-    flags |= np.where(slow, int(Flag.SLOW), 0)
+    v_first = vi[np.flatnonzero(ds > 0)[0]]
+    T_ib, S_ib = hT[:-1][ib], hS[:-1][ib]
+    a, Tm, Sm, f = _segment_values(
+        cfg.ds, vb, np.concatenate(([v_first], vb[:-1])), dur,
+        _steps(ct[ib] + T_ib * tau), _steps(cs[ib] + S_ib * tau),
+        _steps(cf[ib] + (hF[:-1][ib] * tau) / 3600.0), T_ib, S_ib)
+    flags = _segment_flags(iflags, ib, dur, cfg, cnt)
     if road is None:
         theta = np.zeros(total)
         flags |= int(Flag.NO_THETA)
@@ -500,6 +450,104 @@ def accumulate_arrays(
     return PrimitiveArrays(b, tb, vb.copy(), np.asarray(a, np.float64),
                            theta, np.asarray(Tm, np.float64), np.asarray(Sm, np.float64),
                            np.asarray(f, np.float64), valid, flags, dur)
+
+
+def _columns(t: np.ndarray, signals: tuple[tuple[str, Any, Any], ...]
+             ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each signal's (values, sample times) as float arrays of ``t``'s length."""
+    n = t.shape[0]
+    cols = []
+    for name, x, xt in signals:
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        xt = t if xt is None else np.asarray(xt, dtype=np.float64).reshape(-1)
+        if x.shape[0] != n or xt.shape[0] != n:
+            raise InputFormatError(f"accumulate_arrays: {name} has {x.shape[0]} rows "
+                                   f"(times {xt.shape[0]}), t has {n}")
+        cols.append((x, xt))
+    return cols
+
+
+def _accepted_times(t: np.ndarray, cnt: AccumulatorCounts) -> np.ndarray:
+    """Rows to keep: non-finite and out-of-order update times are dropped (and counted)
+    exactly like ``update()`` does."""
+    finite_t = np.isfinite(t)
+    tf = np.where(finite_t, t, -np.inf)
+    prev_max = np.concatenate(([-np.inf], np.maximum.accumulate(tf)[:-1])) if t.shape[0] else tf
+    accept = finite_t & (tf >= prev_max)
+    cnt.dropped_bad_time += int(np.count_nonzero(~finite_t))
+    cnt.dropped_out_of_order += int(np.count_nonzero(finite_t & ~accept))
+    return accept
+
+
+def _held_columns(cols: list[tuple[np.ndarray, np.ndarray]], accept: np.ndarray,
+                  cfg: AccumulatorConfig, cnt: AccumulatorCounts
+                  ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Each signal held over the accepted rows, within its plausible range."""
+    ranges = ((0.0, cfg.v_max_mps), cfg.torque_range_pct, cfg.speed_range_rpm,
+              cfg.fuel_range_lph)
+    held = []
+    for (x, xt), (lo, hi) in zip(cols, ranges, strict=True):
+        h = _held(x[accept], xt[accept], lo, hi)
+        cnt.rejected_values += h[3]
+        cnt.late_values += h[4]
+        held.append(h[:3])
+    return held
+
+
+def _interval_flags(t: np.ndarray, pos: np.ndarray, missing_rows: np.ndarray,
+                    sample_times: tuple[np.ndarray, ...], cfg: AccumulatorConfig,
+                    cnt: AccumulatorCounts) -> np.ndarray:
+    """MISSING / STALE per update interval (intervals of zero length never count)."""
+    t1 = t[1:]
+    st = cfg.stale_s
+    missing = missing_rows & pos
+    stale = np.zeros_like(pos)
+    for ts in sample_times:
+        stale = stale | (t1 - ts[:-1] > st)
+    stale &= pos
+    cnt.missing_intervals += int(np.count_nonzero(missing))
+    cnt.stale_intervals += int(np.count_nonzero(stale))
+    return np.where(missing, int(Flag.MISSING), 0) | np.where(stale, int(Flag.STALE), 0)
+
+
+def _integrals(t: np.ndarray, pos: np.ndarray, hv: np.ndarray, tv: np.ndarray,
+               T0: np.ndarray, S0: np.ndarray, F0: np.ndarray, cfg: AccumulatorConfig,
+               cnt: AccumulatorCounts) -> tuple[np.ndarray, ...]:
+    """-> (speed per interval, distance per interval, and the running integrals at each
+    row: distance, torque x time, engine speed x time, fuel [L])."""
+    t0 = t[:-1]
+    dt = t[1:] - t0
+    dt_eff = np.where(pos, np.minimum(dt, np.maximum(0.0, (tv[:-1] + cfg.speed_hold_s) - t0)),
+                      0.0)
+    cnt.distance_not_integrated_s += float(np.sum(np.where(pos, dt - dt_eff, 0.0)))
+    vi = hv[:-1]
+    ds = vi * dt_eff
+    cnt.standstill_s += float(np.sum(np.where(pos & (ds <= 0), dt, 0.0)))
+    dtp = np.where(pos, dt, 0.0)
+    s = np.concatenate(([0.0], np.cumsum(ds)))
+    ct = np.concatenate(([0.0], np.cumsum(T0 * dtp)))
+    cs = np.concatenate(([0.0], np.cumsum(S0 * dtp)))
+    cf = np.concatenate(([0.0], np.cumsum((F0 * dtp) / 3600.0)))
+    return vi, ds, s, ct, cs, cf
+
+
+def _steps(cum: np.ndarray) -> np.ndarray:
+    """Per-segment increments of a running integral read at the segment ends."""
+    return cum - np.concatenate(([0.0], cum[:-1]))
+
+
+def _segment_flags(iflags: np.ndarray, ib: np.ndarray, dur: np.ndarray,
+                   cfg: AccumulatorConfig, cnt: AccumulatorCounts) -> np.ndarray:
+    """A segment's flags: OR over the intervals it overlaps ([ib_prev, ib]), and SLOW."""
+    ib_prev = np.concatenate(([0], ib[:-1]))
+    flags = np.zeros(ib.shape[0], dtype=np.int64)
+    for bit in (Flag.MISSING, Flag.STALE):
+        c = np.concatenate(([0], np.cumsum((iflags & int(bit)) != 0)))
+        flags |= np.where(c[ib + 1] - c[ib_prev] > 0, int(bit), 0)
+    slow = dur > cfg.max_segment_s
+    cnt.slow_segments += int(np.count_nonzero(slow))
+    flags |= np.where(slow, int(Flag.SLOW), 0)
+    return flags
 
 
 @dataclass(slots=True)
