@@ -208,115 +208,164 @@ def run_closed_loop(
     """
     if max_time_s is None:
         max_time_s = distance_m / 3.0 + 600.0
+    drive = _Drive(rig, core, _Link(link, channel), sink, bus_name, record_decoded,
+                   observer, plan_from_m)
     t0 = rig.t
-    s0, fuel0 = rig.state.s, rig.state.fuel_l
-    # where the measured part starts (moved to the end of the approach when it is reached)
-    tm, sm, fm = t0, s0, fuel0
-    approach = plan_from_m > 0.0
-    lk = _Link(link, channel)
-    series = Series()
-    res_frames = engaged_ticks = 0
+    s0 = rig.state.s
     if sink is not None and hasattr(sink, "add_metadata"):
         sink.add_metadata(CLOSED_LOOP_METADATA, {META_TICK_T0: str(to_ns(t0)),
                                                  META_TICK_S: str(to_ns(tick_s))})
-    if core is not None:
-        for arb, data in core.start(t0):
-            _gw_tx(lk, rig, sink, t0, arb, data, bus_name)
-    k = 0
-    # frames the rig produced after the slot their timestamp belongs to (its plant step is
-    # longer than a tick, or float rounding): the gateway sees them just after the
-    # previous slot, and that is the time recorded and used (so replays interleave them
-    # with the slots exactly as here)
-    late = 0
-    t_prev = quantize(t0)
     reason = "distance"
     wall0 = time.perf_counter()
     try:
+        drive.start(t0)
+        k = 0
         while True:
             k += 1
             t = quantize(t0 + k * tick_s)
             frames = rig.step(t)
             if frame_filter is not None:
                 frames = frame_filter(t, frames)
-            for f in frames:
-                lk.truck_send(f)
-            if core is None:
-                for ft, arb, data in lk.gateway_receive():
-                    res_frames += 1
-                    if sink is not None:
-                        sink.write_frame(_msg(ft, arb, data, is_rx=True, channel=bus_name), "rx")
-            else:
-                for ft, arb, data in lk.gateway_receive():
-                    res_frames += 1
-                    ft = quantize(ft)
-                    if ft <= t_prev:  # made after the previous slot: seen just after it
-                        late += 1
-                        ft = t_prev + 1e-9
-                    if sink is not None:
-                        sink.write_frame(_msg(ft, arb, data, is_rx=True, channel=bus_name),
-                                         "rx")
-                    dm = core.on_frame(ft, arb, data)
-                    if dm is not None and sink is not None and record_decoded:
-                        sink.write_decoded(dm)
-                    if core.plan_due:
-                        if approach:
-                            core.take_plan_request()  # listening only: dropped
-                        else:
-                            core.plan(ft)
-                    for a2, d2 in core.drain_tx():
-                        _gw_tx(lk, rig, sink, ft, a2, d2, bus_name)
-                frame = core.tick(t)
-                for a2, d2 in core.drain_tx():
-                    _gw_tx(lk, rig, sink, t, a2, d2, bus_name)
-                if frame is not None:
-                    _gw_tx(lk, rig, sink, t, frame[0], frame[1], bus_name)
-                if observer is not None:
-                    observer(t, frame)
-                if core.engaged and not approach:
-                    engaged_ticks += 1
-                if sink is not None:
-                    write_outputs(sink, core.drain_outputs())
-            t_prev = t
-            if approach and rig.state.s - s0 >= plan_from_m:
-                approach = False
-                tm, sm, fm = t, rig.state.s, rig.state.fuel_l
-            if k % sample_every == 0 and not approach:
-                st = rig.state
-                series.t.append(t - tm)
-                series.s.append(st.s - sm)
-                series.v.append(st.v)
-                series.torque_pct.append(st.torque_pct)
-                series.fuel_l.append(st.fuel_l - fm)
-                series.altitude_m.append(st.altitude_m)
-                series.gear.append(st.gear)
-                series.engaged.append(core is not None and core.engaged)
+            drive.tick(t, frames)
+            if drive.approach and rig.state.s - s0 >= plan_from_m:
+                drive.end_approach(t)
+            if k % sample_every == 0 and not drive.approach:
+                drive.sample(t)
             if rig.state.s - s0 >= distance_m:
                 break
             if t - t0 >= max_time_s:
                 reason = "time"
                 break
+        drive.finish(t)
+    finally:
+        drive.link.close()
+    return drive.result(t, time.perf_counter() - wall0, reason, tick_s)
+
+
+class _Drive:
+    """The state of one closed-loop drive between its ticks (``run_closed_loop``)."""
+
+    def __init__(self, rig: TruckRig, core: GatewayCore | None, link: _Link,
+                 sink: Sink | None, bus_name: str, record_decoded: bool,
+                 observer: Callable[[float, tuple[int, bytes] | None], None] | None,
+                 plan_from_m: float) -> None:
+        self.rig, self.core, self.link, self.sink = rig, core, link, sink
+        self.bus_name, self.record_decoded, self.observer = bus_name, record_decoded, observer
+        self.approach = plan_from_m > 0.0
+        # where the measured part starts (moved to the end of the approach when reached)
+        self.tm, self.sm, self.fm = rig.t, rig.state.s, rig.state.fuel_l
+        self.series = Series()
+        self.frames_to_gateway = 0
+        self.engaged_ticks = 0
+        # frames the rig produced after the slot their timestamp belongs to (its plant
+        # step is longer than a tick, or float rounding): the gateway sees them just after
+        # the previous slot, and that is the time recorded and used (so replays interleave
+        # them with the slots exactly as here)
+        self.late = 0
+        self.t_prev = quantize(rig.t)
+
+    def _tx(self, t: float, arb: int, data: bytes) -> None:
+        _gw_tx(self.link, self.rig, self.sink, t, arb, data, self.bus_name)
+
+    def start(self, t0: float) -> None:
+        if self.core is not None:
+            for arb, data in self.core.start(t0):
+                self._tx(t0, arb, data)
+
+    def tick(self, t: float, frames: list[Frame]) -> None:
+        """One 10 ms tick: the truck's frames onto the link, the gateway's receive side
+        and its send slot."""
+        for f in frames:
+            self.link.truck_send(f)
+        if self.core is None:
+            self._receive_unattended()
+        else:
+            self._gateway_receive(self.core)
+            self._gateway_slot(self.core, t)
+        self.t_prev = t
+
+    def _receive_unattended(self) -> None:
+        sink = self.sink
+        for ft, arb, data in self.link.gateway_receive():
+            self.frames_to_gateway += 1
+            if sink is not None:
+                sink.write_frame(_msg(ft, arb, data, is_rx=True, channel=self.bus_name), "rx")
+
+    def _gateway_receive(self, core: GatewayCore) -> None:
+        sink = self.sink
+        for ft, arb, data in self.link.gateway_receive():
+            self.frames_to_gateway += 1
+            ft = quantize(ft)
+            if ft <= self.t_prev:  # made after the previous slot: seen just after it
+                self.late += 1
+                ft = self.t_prev + 1e-9
+            if sink is not None:
+                sink.write_frame(_msg(ft, arb, data, is_rx=True, channel=self.bus_name), "rx")
+            dm = core.on_frame(ft, arb, data)
+            if dm is not None and sink is not None and self.record_decoded:
+                sink.write_decoded(dm)
+            if core.plan_due:
+                if self.approach:
+                    core.take_plan_request()  # listening only: dropped
+                else:
+                    core.plan(ft)
+            for a2, d2 in core.drain_tx():
+                self._tx(ft, a2, d2)
+
+    def _gateway_slot(self, core: GatewayCore, t: float) -> None:
+        frame = core.tick(t)
+        for a2, d2 in core.drain_tx():
+            self._tx(t, a2, d2)
+        if frame is not None:
+            self._tx(t, frame[0], frame[1])
+        if self.observer is not None:
+            self.observer(t, frame)
+        if core.engaged and not self.approach:
+            self.engaged_ticks += 1
+        if self.sink is not None:
+            write_outputs(self.sink, core.drain_outputs())
+
+    def end_approach(self, t: float) -> None:
+        self.approach = False
+        self.tm, self.sm, self.fm = t, self.rig.state.s, self.rig.state.fuel_l
+
+    def sample(self, t: float) -> None:
+        st = self.rig.state
+        se = self.series
+        se.t.append(t - self.tm)
+        se.s.append(st.s - self.sm)
+        se.v.append(st.v)
+        se.torque_pct.append(st.torque_pct)
+        se.fuel_l.append(st.fuel_l - self.fm)
+        se.altitude_m.append(st.altitude_m)
+        se.gear.append(st.gear)
+        se.engaged.append(self.core is not None and self.core.engaged)
+
+    def finish(self, t: float) -> None:
+        """Control handed back at the end, and the recording's closing metadata."""
+        core, sink = self.core, self.sink
         if core is not None:
             for arb, data in core.shutdown(t):
-                _gw_tx(lk, rig, sink, t, arb, data, bus_name)
-                if observer is not None:
-                    observer(t, (arb, data))
+                self._tx(t, arb, data)
+                if self.observer is not None:
+                    self.observer(t, (arb, data))
             if sink is not None:
                 write_outputs(sink, core.drain_outputs())
         if sink is not None and hasattr(sink, "add_metadata"):
             sink.add_metadata(CLOSED_LOOP_METADATA + ".end", {META_TICK_LAST: str(to_ns(t)),
-                                                              META_LATE: str(late)})
-    finally:
-        lk.close()
-    wall = time.perf_counter() - wall0
-    st = rig.state
-    out = ClosedLoopResult(t - tm, wall, st.s - sm, st.fuel_l - fm, reason, series,
-                           frames_to_gateway=res_frames, engaged_s=engaged_ticks * tick_s)
-    if core is not None:
-        c = core.counts
-        out.tsc1_frames, out.release_frames = c.tsc1_frames, c.release_frames
-        out.plans, out.plan_failures = c.plans, c.plan_failures
-        out.events = [e.as_record() for e in core.supervisor.events]
-    return out
+                                                              META_LATE: str(self.late)})
+
+    def result(self, t: float, wall: float, reason: str, tick_s: float) -> ClosedLoopResult:
+        st = self.rig.state
+        out = ClosedLoopResult(t - self.tm, wall, st.s - self.sm, st.fuel_l - self.fm, reason,
+                               self.series, frames_to_gateway=self.frames_to_gateway,
+                               engaged_s=self.engaged_ticks * tick_s)
+        if self.core is not None:
+            c = self.core.counts
+            out.tsc1_frames, out.release_frames = c.tsc1_frames, c.release_frames
+            out.plans, out.plan_failures = c.plans, c.plan_failures
+            out.events = [e.as_record() for e in self.core.supervisor.events]
+        return out
 
 
 def _gw_tx(lk: _Link, rig: TruckRig, sink: Sink | None, t: float, arb: int, data: bytes,
