@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass, field
 from typing import BinaryIO
 
@@ -565,36 +565,10 @@ def scan(
         return
     pos = len(MAGIC)
     while True:
-        if pos >= size:
-            result.damage.append(
-                Damage(
-                    pos,
-                    "file ends without a Footer record (truncated: expected a Footer "
-                    "and the closing magic)",
-                )
-            )
-            return
-        if size - pos < 9:
-            result.damage.append(
-                Damage(pos, f"truncated record header: {size - pos} bytes left, 9 expected")
-            )
-            return
-        opcode, length = _REC_HEAD.unpack_from(buf, pos)
-        body = pos + 9
-        end = body + length
-        problem: str | None = None
-        if opcode == 0 or 0x10 <= opcode <= 0x7F:
-            problem = f"invalid record opcode 0x{opcode:02x} (expected a known MCAP record)"
-        elif length > MAX_RECORD_BYTES:
-            problem = f"{OPCODE_NAMES.get(opcode, 'record')} declares an impossible length {length}"
-        elif end > size:
-            problem = (
-                f"truncated {OPCODE_NAMES.get(opcode, f'0x{opcode:02x}')} record: declares "
-                f"{length} bytes, only {size - body} remain"
-            )
+        problem = _frame_problem(buf, pos, size)
         if problem is not None:
             result.damage.append(Damage(pos, problem))
-            if not resync:
+            if not resync or size - pos < 9:
                 return
             nxt = _find_next_chunk(buf, pos + 1, result.channels)
             if nxt is None:
@@ -603,61 +577,11 @@ def scan(
             result.bytes_skipped += nxt - pos
             pos = nxt
             continue
-        cur = _Cursor(buf, body, end)
+        opcode, length = _REC_HEAD.unpack_from(buf, pos)
+        end = pos + 9 + length
         try:
-            if opcode == OP_CHUNK:
-                result.chunks += 1
-                yield from _scan_chunk(buf, pos, cur, result)
-            elif opcode == OP_MESSAGE:
-                cid = cur.u16()
-                cur.u32()
-                log_time = cur.u64()
-                cur.u64()
-                if cid in result.channels:
-                    yield cid, log_time, bytes(buf[cur.pos : end])
-                else:
-                    result.damage.append(Damage(pos, f"message on undefined channel id {cid}"))
-            elif opcode in (OP_SCHEMA, OP_CHANNEL):
-                _definition(opcode, cur, result)
-            elif opcode == OP_HEADER:
-                result.header_profile = cur.string()
-                result.header_library = cur.string()
-            elif opcode == OP_ATTACHMENT:
-                log_time, create_time = cur.u64(), cur.u64()
-                name, media_type = cur.string(), cur.string()
-                data = cur.raw(cur.u64())
-                crc_at = cur.pos
-                crc = cur.u32()
-                actual = zlib.crc32(buf[body:crc_at])
-                if crc and crc != actual:
-                    raise _Bad(
-                        pos,
-                        f"attachment {name!r} CRC mismatch "
-                        f"(stored 0x{crc:08x}, computed 0x{actual:08x})",
-                    )
-                result.attachments.append(
-                    AttachmentRec(name, media_type, data, log_time, create_time)
-                )
-            elif opcode == OP_METADATA:
-                result.metadata.append(MetadataRec(cur.string(), cur.str_map()))
-            elif opcode == OP_STATISTICS:
-                result.statistics_message_count = cur.u64()
-            elif opcode == OP_FOOTER:
-                if bytes(buf[end : end + len(MAGIC)]) != MAGIC:
-                    result.damage.append(
-                        Damage(end, "closing magic missing after the Footer record")
-                    )
-                else:
-                    result.complete = True
-                    if end + len(MAGIC) != size:
-                        result.damage.append(
-                            Damage(
-                                end + len(MAGIC),
-                                f"{size - end - len(MAGIC)} stray bytes after the closing magic",
-                            )
-                        )
-                return
-            # message indexes, chunk indexes, summary offsets, data end, unknown: skip
+            if (yield from _scan_record(buf, pos, opcode, end, result)):
+                return  # the Footer
         except _Short as exc:
             if opcode == OP_CHUNK:
                 result.chunks_lost += 1
@@ -671,6 +595,93 @@ def scan(
         except _Bad as exc:
             result.damage.append(Damage(exc.pos, exc.what))
         pos = end
+
+
+def _frame_problem(buf: memoryview | bytes, pos: int, size: int) -> str | None:
+    """What is wrong with the record frame at ``pos`` (None: a sound frame). A file that
+    ends here or within a record header cannot be resynchronised."""
+    if pos >= size:
+        return ("file ends without a Footer record (truncated: expected a Footer and the "
+                "closing magic)")
+    if size - pos < 9:
+        return f"truncated record header: {size - pos} bytes left, 9 expected"
+    opcode, length = _REC_HEAD.unpack_from(buf, pos)
+    body = pos + 9
+    if opcode == 0 or 0x10 <= opcode <= 0x7F:
+        return f"invalid record opcode 0x{opcode:02x} (expected a known MCAP record)"
+    if length > MAX_RECORD_BYTES:
+        return f"{OPCODE_NAMES.get(opcode, 'record')} declares an impossible length {length}"
+    if body + length > size:
+        return (f"truncated {OPCODE_NAMES.get(opcode, f'0x{opcode:02x}')} record: declares "
+                f"{length} bytes, only {size - body} remain")
+    return None
+
+
+def _scan_record(
+    buf: memoryview | bytes, pos: int, opcode: int, end: int, result: ScanResult
+) -> Generator[RawMessage, None, bool]:
+    """One sound record frame: its messages, definitions or summary facts; returns True
+    at the Footer. Message indexes, chunk indexes, summary offsets, data end and unknown
+    records are skipped."""
+    body = pos + 9
+    cur = _Cursor(buf, body, end)
+    if opcode == OP_CHUNK:
+        result.chunks += 1
+        yield from _scan_chunk(buf, pos, cur, result)
+    elif opcode == OP_MESSAGE:
+        cid = cur.u16()
+        cur.u32()
+        log_time = cur.u64()
+        cur.u64()
+        if cid in result.channels:
+            yield cid, log_time, bytes(buf[cur.pos : end])
+        else:
+            result.damage.append(Damage(pos, f"message on undefined channel id {cid}"))
+    elif opcode in (OP_SCHEMA, OP_CHANNEL):
+        _definition(opcode, cur, result)
+    elif opcode == OP_HEADER:
+        result.header_profile = cur.string()
+        result.header_library = cur.string()
+    elif opcode == OP_ATTACHMENT:
+        _attachment(buf, pos, body, cur, result)
+    elif opcode == OP_METADATA:
+        result.metadata.append(MetadataRec(cur.string(), cur.str_map()))
+    elif opcode == OP_STATISTICS:
+        result.statistics_message_count = cur.u64()
+    elif opcode == OP_FOOTER:
+        _footer_end(buf, end, result)
+        return True
+    return False
+
+
+def _attachment(buf: memoryview | bytes, pos: int, body: int, cur: _Cursor,
+                result: ScanResult) -> None:
+    log_time, create_time = cur.u64(), cur.u64()
+    name, media_type = cur.string(), cur.string()
+    data = cur.raw(cur.u64())
+    crc_at = cur.pos
+    crc = cur.u32()
+    actual = zlib.crc32(buf[body:crc_at])
+    if crc and crc != actual:
+        raise _Bad(
+            pos,
+            f"attachment {name!r} CRC mismatch (stored 0x{crc:08x}, computed 0x{actual:08x})",
+        )
+    result.attachments.append(AttachmentRec(name, media_type, data, log_time, create_time))
+
+
+def _footer_end(buf: memoryview | bytes, end: int, result: ScanResult) -> None:
+    """After the Footer: the closing magic, then nothing."""
+    size = len(buf)
+    if bytes(buf[end : end + len(MAGIC)]) != MAGIC:
+        result.damage.append(Damage(end, "closing magic missing after the Footer record"))
+        return
+    result.complete = True
+    if end + len(MAGIC) != size:
+        result.damage.append(
+            Damage(end + len(MAGIC),
+                   f"{size - end - len(MAGIC)} stray bytes after the closing magic")
+        )
 
 
 def _definition(opcode: int, cur: _Cursor, result: ScanResult) -> None:
