@@ -188,21 +188,21 @@ def test_example_configuration_loads():
     assert cfg.recording.path.endswith("/") and cfg.trust.vehicle_speed[-1] == 0x31
 
 
-def test_rotating_recorder_starts_new_files(tmp_path):
-    from gateway.service.core import SCHEMAS, TOPIC_STATUS
-    from replay.mcap.rotation import RotatingRecorder
+def test_npc_run_records_through_the_installed_recorder_plugin(tmp_path):
+    """``open_recorder`` finds the MCAP recorder by entry point: a file, or a directory of
+    rotated files; the gateway package never imports it."""
+    from gateway.service.config import load_config
+    from gateway.service.startup import open_recorder
 
-    r = RotatingRecorder(tmp_path, 1, {"source": "test"})
-    r.rotate_bytes = 1  # any content forces a new file at the next status record
-    name, schema = SCHEMAS[TOPIC_STATUS]
-    msg = can.Message(arbitration_id=0x18FEF100, data=bytes(8), is_extended_id=True)
-    for k in range(3):
-        r.write_frame(msg)
-        threading.Event().wait(0.4)  # the writer thread flushes every 0.25 s
-        r.write_json(TOPIC_STATUS, name, schema, {"t": k, "engaged": False,
-                                                  "state": "disengaged"}, k)
-    r.close()
-    assert len(r.files) >= 2 and all(f.is_file() for f in r.files)
+    one = load_config(None, {"recording.path": str(tmp_path / "one.mcap")})
+    rec = open_recorder(one, {"source": "test"})
+    assert type(rec).__module__ == "replay.mcap.recorder"
+    rec.close()
+    assert (tmp_path / "one.mcap").read_bytes().startswith(b"\x89MCAP")
+    many = load_config(None, {"recording.path": str(tmp_path / "dir") + "/"})
+    rot = open_recorder(many, {"source": "test"})
+    assert type(rot).__name__ == "RotatingRecorder" and rot.path.parent == tmp_path / "dir"
+    rot.close()
 
 
 def test_planner_process_plans_like_the_core(tmp_path):
