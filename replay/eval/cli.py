@@ -1,4 +1,5 @@
-"""``npc eval`` (Table II, closed loop) and ``npc demo`` (NPC vs cruise control).
+"""``npc eval`` (Table II, closed loop), ``npc demo`` (NPC vs cruise control) and
+``npc diagnose planner`` (where the planner loses: ``replay.eval.diagnose``).
 
 ``npc eval [--quick] [--json] [--out DIR] [--jobs N] [--vecto]``:
 
@@ -21,6 +22,7 @@ from pathlib import Path
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     _register_eval(sub)
     _register_demo(sub)
+    _register_diagnose(sub)
 
 
 def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -33,7 +35,8 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
     p.add_argument("--methods", default=None,
                    help="comma-separated subset of pcc,cc,oracle,npc_nvformer,npc_lstm,"
-                        "npc_transformer")
+                        "npc_transformer,npc_truth (npc_truth: NPC with the plant's own "
+                        "physics as its model, a diagnostic)")
     p.add_argument("--scenarios", default=None, help="comma-separated scenario names")
     p.add_argument("--speeds", default=None, help="comma-separated target speeds [m/s]")
     p.add_argument("--distance", type=float, default=None,
@@ -172,4 +175,50 @@ def run_demo_command(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}/npc.mcap, cc.mcap, summary.json, comparison.png")
     if args.json:
         print(json.dumps(json.loads((args.out / "summary.json").read_text())))
+    return 0
+
+
+# -- npc diagnose planner -----------------------------------------------------------------------
+def _register_diagnose(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "diagnose", help="where the planner loses: regret decomposition of NPC's choices",
+        description="Drive NPC over the evaluation roads and, at its planning states, split "
+        "what it loses into model regret (per model), the candidate family's gap to a DP "
+        "with the true model, the indifference band and tracking (replay.eval.diagnose).")
+    what = p.add_subparsers(dest="what", metavar="WHAT", required=True)
+    q = what.add_parser("planner", help="regret decomposition at closed-loop planning states")
+    q.add_argument("--roads", default=None, help="comma-separated scenarios (default: all 15)")
+    q.add_argument("--distance", type=float, default=3000.0,
+                   help="metres of each road driven after the approach (default 3000)")
+    q.add_argument("--every", type=int, default=4,
+                   help="keep every n-th 50 m planning state (default 4)")
+    q.add_argument("--approach", type=float, default=None,
+                   help="approach before each road [m] (default: Table II's)")
+    q.add_argument("--models-root", default=None,
+                   help="a directory with nvformer/, lstm/, transformer/ (default: shipped)")
+    q.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
+    q.add_argument("--out", type=Path, default=None,
+                   help="write states.csv, table.md and summary.json here")
+    q.add_argument("--json", action="store_true", help="last line: JSON summary")
+    q.add_argument("--no-progress", dest="progress", action="store_false")
+    q.set_defaults(func=run_diagnose_command)
+
+
+def run_diagnose_command(args: argparse.Namespace) -> int:
+    from replay.eval import diagnose as dg
+
+    specs = dg.default_specs(_csv(args.roads) or None, distance_m=args.distance,
+                             every=args.every, approach_m=args.approach,
+                             models_root=args.models_root)
+    rows = dg.run_all(specs, jobs=args.jobs, progress=args.progress)
+    d = dg.aggregate(rows)
+    table = dg.markdown(d)
+    print(f"npc diagnose planner: {d.states} states on {len(specs)} roads "
+          f"(models {', '.join(d.models)})")
+    print(table)
+    if args.out is not None:
+        dg.write_outputs(args.out, rows, d, table)
+        print(f"wrote {args.out}/states.csv, table.md, summary.json")
+    if args.json:
+        print(json.dumps(d.to_json()))
     return 0

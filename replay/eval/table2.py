@@ -6,7 +6,9 @@ Protocol (the paper's simulation protocol, ``../shared/paper``):
   nominal coefficients and a generic engine map: :mod:`gateway.plan.pcc`), ``cc`` (the
   virtual truck's own cruise control at the target speed), ``oracle`` (the same DP with
   the true physics over the whole route: :mod:`replay.eval.oracle`), ``npc_nvformer``,
-  ``npc_lstm``, ``npc_transformer`` (NPC with each shipped model). Every method but CC
+  ``npc_lstm``, ``npc_transformer`` (NPC with each shipped model), and the diagnostic
+  ``npc_truth`` (NPC whose predictor is the plant's own physics,
+  :mod:`replay.eval.truth`: what the planner loses with a perfect model). Every method but CC
   drives through the same ``GatewayCore`` (controller, supervisor, TSC1 frames) against
   the virtual truck in the in-process closed loop (:mod:`replay.eval.closed_loop`).
 * roads: the 15 scenarios (``replay.truck.scenarios``), about 10 km each; optionally 10 km
@@ -45,7 +47,7 @@ from replay.workers import pool_results
 log = logging.getLogger(__name__)
 
 METHODS: tuple[str, ...] = ("pcc", "cc", "oracle", "npc_nvformer", "npc_lstm",
-                            "npc_transformer")
+                            "npc_transformer", "npc_truth")
 NPC_KINDS: dict[str, str] = {"npc_nvformer": "nvformer", "npc_lstm": "lstm",
                              "npc_transformer": "transformer"}
 TARGETS: tuple[float, ...] = (19.44, 20.28, 21.11, 21.94, 22.78, 23.61)
@@ -124,6 +126,22 @@ def load_road(name: str, vecto_dir: str | Path = DEFAULT_VECTO_DIR) -> Any:
     from replay.truck.scenarios import load_scenario
 
     return load_scenario(name)
+
+
+def with_approach(scenario: Any, approach_m: float) -> Any:
+    """The road a drive runs on: the first ``approach_m`` of the approach road, then the
+    scenario (``approach_m`` 0: the scenario alone)."""
+    if approach_m < 0.0:
+        raise ValueError(f"approach must be >= 0 m, got {approach_m}")
+    if approach_m == 0.0:
+        return scenario
+    from replay.truck.scenarios import approach_road
+
+    lead = approach_road()
+    if approach_m > lead.length:
+        raise ValueError(f"approach {approach_m:.0f} m is longer than the approach road "
+                         f"({lead.length:.0f} m)")
+    return lead.section(0.0, approach_m).then(scenario)
 
 
 def vecto_windows(vecto_dir: str | Path = DEFAULT_VECTO_DIR) -> list[str]:
@@ -205,17 +223,7 @@ def _run(spec: RunSpec) -> dict[str, Any]:
     distance = (scenario.length if spec.distance_m is None
                 else min(spec.distance_m, scenario.length))
     approach = float(spec.approach_m)
-    road = scenario
-    if approach > 0.0:
-        from replay.truck.scenarios import approach_road
-
-        lead = approach_road()
-        if approach > lead.length:
-            raise ValueError(f"approach {approach:.0f} m is longer than the approach road "
-                             f"({lead.length:.0f} m)")
-        road = lead.section(0.0, approach).then(scenario)
-    elif approach < 0.0:
-        raise ValueError(f"approach must be >= 0 m, got {approach}")
+    road = with_approach(scenario, approach)
     rig = TruckRig(params, road, CruiseController(vt, mass_kg=params.gross_mass_kg), v0=vt)
     out: dict[str, Any] = {"mass_kg": params.gross_mass_kg, "truck": params.name}
     core = None
@@ -241,6 +249,10 @@ def _run(spec: RunSpec) -> dict[str, Any]:
             core = GatewayCore(config, None, route,
                                planner_factory=lambda c, tr: OraclePlanner(
                                    params, sol, tr, s_offset_m=approach))
+        elif spec.method == "npc_truth":
+            from replay.eval.truth import TruthPredictor
+
+            core = GatewayCore(config, TruthPredictor(params), route)
         else:
             core = GatewayCore(config, _predictor(spec.method, spec.model_dir, spec.models_root),
                                route)
@@ -428,7 +440,8 @@ def aggregate(rows: Iterable[dict[str, Any]], methods: Sequence[str] = METHODS,
 LABELS = {"pcc": "PCC", "cc": "CC", "oracle": "Oracle (true model, whole route)",
           "oracle_dp": "Oracle DP bound (its own model, not driven)",
           "npc_nvformer": "NPC NVFormer", "npc_lstm": "NPC LSTM",
-          "npc_transformer": "NPC Transformer"}
+          "npc_transformer": "NPC Transformer",
+          "npc_truth": "NPC with the true physics (diagnostic)"}
 
 
 PSEUDO_METHODS = ("oracle_dp",)  # derived figures: they never narrow the common roads

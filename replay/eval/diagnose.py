@@ -1,0 +1,449 @@
+"""Where the planner loses: regret decomposition at states of real closed-loop drives.
+
+``npc diagnose planner`` drives NPC (the shipped NVFormer) in the closed loop over the
+evaluation roads, keeps every ``every``-th 50 m planning state of the measured part (the
+stored history, the latest 40 points, the x^2 candidates, the speed and the target) and
+asks, at each:
+
+- **true cost** of every candidate: the plant's own driveline (``replay.eval.truth``, the
+  oracle's model of the virtual truck at 50 m stages) gives its fuel; cost = w1 fuel +
+  w2 |mean v - v_t| + the fuel value of the kinetic energy missing below the target at
+  the end (candidates end at the target: zero for them), as the optimizer prices it.
+  Candidates that need more than full load somewhere are *infeasible* (no true cost);
+- **model regret** (per model): true cost of the model's pick minus that of the truly
+  best feasible candidate, with the optimizer's indifference band (``pick``) and as the
+  plain arg-min of the model's costs (``argmin``); the truth's own pick through the band
+  gives the **band regret**. Percentages are of the group's mean best cost (a single
+  state's best can be near zero on a descent);
+- **family gap**: the truly best candidate minus the best 3 km plan of a DP with the true
+  model from the same speed (``gateway.plan.pcc.plan_pcc`` on ``TrueDriveline``, no
+  smoothness penalty), priced the same way: what the candidate family costs;
+- **tracking gap**: how the truck's realised speed and fuel over the next 50 m depart
+  from what the driven pick said (true physics), and how often the pick was infeasible;
+- **ranking quality**: Spearman and Kendall correlation of predicted and true costs over
+  the feasible candidates, top-1 and top-5 hit rates (the truly best candidate is the
+  model's best / among its 5 best).
+
+Averages per road type of the 3 km ahead (climb, crest, descent, undulating, flat) and
+over all states. The true cost is the quasi-static 50 m model of the plant, not a 10 ms
+rollout per candidate (that would take hours): the tracking gap is the check on it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gateway.features import DS
+from gateway.plan.optimize import Optimizer, OptimizerConfig
+from replay.eval.truth import TruthPredictor, start_speeds
+
+log = logging.getLogger(__name__)
+
+MODELS: tuple[str, ...] = ("nvformer", "lstm", "transformer")
+ROAD_TYPES: tuple[str, ...] = ("climb", "crest", "descent", "undulating", "flat")
+TERMINAL_G_PER_KWH = 200.0  # what kinetic energy left below the target costs to make again
+
+
+@dataclass(frozen=True, slots=True)
+class DiagnoseSpec:
+    """One road's drive and the states kept from it (a pure function of this spec)."""
+
+    road: str
+    road_index: int
+    v_target: float
+    distance_m: float = 3_000.0  # measured part driven after the approach
+    every: int = 4  # keep every n-th planning state
+    approach_m: float | None = None  # None: Table II's approach
+    models_root: str | None = None  # nvformer/, lstm/, transformer/ (None: the shipped)
+
+
+@dataclass(slots=True)
+class _State:
+    s: float
+    v0: float
+    v_target: float
+    samples: np.ndarray
+    latest: np.ndarray
+    futures: np.ndarray
+    pick: int
+    realised_v: float = math.nan  # speed at the end of the next 50 m
+    realised_f: float = math.nan  # fuel over the next 50 m [L]
+
+
+class _Recorder:
+    """A predictor that keeps the inputs of its last call."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.last: tuple[np.ndarray, np.ndarray] | None = None
+
+    def predict(self, samples: np.ndarray, latest: np.ndarray, futures: np.ndarray
+                ) -> np.ndarray:
+        self.last = (np.array(samples), np.array(latest))
+        return self.inner.predict(samples, latest, futures)
+
+
+class _CapturingPlanner:
+    """Plans with the core's own planner and keeps every ``every``-th planning state."""
+
+    def __init__(self, inner: Any, every: int) -> None:
+        self.inner = inner
+        self.recorder = _Recorder(inner.predictor)
+        inner.predictor = self.recorder
+        self.every = max(1, every)
+        self.calls = 0
+        self.states: list[_State] = []
+        self._prev: tuple[float, _State | None] | None = None
+
+    @property
+    def route(self) -> Any:
+        return self.inner.route
+
+    @route.setter
+    def route(self, value: Any) -> None:
+        self.inner.route = value
+
+    def __getattr__(self, name: str) -> Any:  # steps, failures, ...
+        return getattr(self.inner, name)
+
+    def plan(self, t: float, store: Any = None, v_now: float | None = None, *,
+             s_now: float | None = None, v_target: float | None = None,
+             lookahead: Any = None) -> Any:
+        step = self.inner.step(t, store, v_now, s_now=s_now, v_target=v_target,
+                               lookahead=lookahead)
+        assert self.recorder.last is not None
+        samples, latest = self.recorder.last
+        s = float(step.plan.s_start)
+        if self._prev is not None and self._prev[1] is not None \
+                and abs(s - self._prev[0] - DS) < 1e-6:
+            self._prev[1].realised_v = float(latest[-1, 0])
+            self._prev[1].realised_f = float(latest[-1, 5])
+        kept: _State | None = None
+        if self.calls % self.every == 0:
+            kept = _State(s, float(step.plan.v_start), float(step.plan.v_target), samples,
+                          latest, np.array(step.futures.futures), int(step.plan.index))
+            self.states.append(kept)
+        self._prev = (s, kept)
+        self.calls += 1
+        return step.plan
+
+
+# --- per-state figures -----------------------------------------------------------------------
+
+
+def ranks(x: np.ndarray) -> np.ndarray:
+    """Average ranks (ties share their mean rank), 0-based."""
+    order = np.argsort(x, kind="mergesort")
+    r = np.empty(x.shape[0])
+    r[order] = np.arange(x.shape[0], dtype=np.float64)
+    _, inv, counts = np.unique(x, return_inverse=True, return_counts=True)
+    sums = np.bincount(inv, weights=r)
+    return sums[inv] / counts[inv]
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ra, rb = ranks(a), ranks(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    den = math.sqrt(float((ra * ra).sum() * (rb * rb).sum()))
+    return float((ra * rb).sum() / den) if den > 0 else math.nan
+
+
+def kendall(a: np.ndarray, b: np.ndarray) -> float:
+    """Kendall's tau-b (all pairs: fine for a few hundred candidates)."""
+    da = np.sign(a[:, None] - a[None, :])
+    db = np.sign(b[:, None] - b[None, :])
+    iu = np.triu_indices(a.shape[0], 1)
+    da, db = da[iu], db[iu]
+    den = math.sqrt(float(np.count_nonzero(da)) * float(np.count_nonzero(db)))
+    return float((da * db).sum() / den) if den > 0 else math.nan
+
+
+def road_type(theta: np.ndarray, ds: float = DS) -> str:
+    """The 3 km ahead as one of ``ROAD_TYPES`` (from its altitude profile)."""
+    z = np.concatenate(([0.0], np.cumsum(ds * np.tan(theta))))
+    if float(np.max(np.abs(np.tan(theta)))) < 0.005:
+        return "flat"
+    if float(z.max()) - max(z[0], z[-1]) > 8.0:
+        return "crest"
+    if z[-1] - z[0] > 15.0:
+        return "climb"
+    if z[-1] - z[0] < -15.0:
+        return "descent"
+    return "undulating"
+
+
+class TrueCost:
+    """The optimizer's cost of speed profiles under the plant's true physics."""
+
+    def __init__(self, truth: TruthPredictor, opt: OptimizerConfig) -> None:
+        self.truth = truth
+        self.opt = opt
+        self.c_ke = truth.model.fuel_per_joule_l(TERMINAL_G_PER_KWH)
+
+    def of(self, futures: np.ndarray, v_target: float) -> tuple[np.ndarray, np.ndarray]:
+        """-> (cost per candidate, feasible per candidate)."""
+        ans = self.truth.answer(futures)
+        fuel = ans.predictions[:, :, 2].sum(axis=1)
+        v = futures[:, :, 0].astype(np.float64)
+        short = np.maximum(v_target ** 2 - v[:, -1] ** 2, 0.0)
+        term = self.c_ke * 0.5 * self.truth.model.mass_kg * short
+        cost = self.opt.w1 * (fuel + term) + self.opt.w2 * np.abs(v.mean(axis=1) - v_target)
+        return cost, ans.over_full_load == 0
+
+
+def profile_futures(v0: float, v: np.ndarray, theta: np.ndarray, ds: float = DS
+                    ) -> np.ndarray:
+    """(1, l_f, 3) a speed profile as a candidate: v, a = (v_k^2 - v_{k-1}^2)/(2 ds), theta."""
+    vp = np.concatenate(([v0], v[:-1]))
+    return np.stack([v, (v * v - vp * vp) / (2.0 * ds), theta], axis=-1)[None]
+
+
+def model_figures(pred_cost: np.ndarray, pick: int, true_cost: np.ndarray,
+                  feasible: np.ndarray) -> dict[str, float]:
+    """Regret and ranking figures of one model's costs at one state."""
+    ok = feasible & np.isfinite(pred_cost) & np.isfinite(true_cost)
+    best_true = float(np.min(true_cost[ok]))
+    idx = np.flatnonzero(ok)
+    order = idx[np.argsort(pred_cost[ok], kind="mergesort")]
+    arg = int(np.nanargmin(np.where(np.isfinite(pred_cost), pred_cost, np.inf)))
+    best_idx = int(idx[np.argmin(true_cost[ok])])
+
+    def regret(k: int) -> float:
+        return float(true_cost[k]) - best_true if ok[k] else math.nan
+
+    return {
+        "regret_pick": regret(pick), "regret_argmin": regret(arg),
+        "infeasible_pick": float(not feasible[pick]),
+        "spearman": spearman(pred_cost[ok], true_cost[ok]),
+        "kendall": kendall(pred_cost[ok], true_cost[ok]),
+        "top1": float(order[0] == best_idx), "top5": float(best_idx in order[:5]),
+    }
+
+
+# --- one road --------------------------------------------------------------------------------
+
+
+def _drive(spec: DiagnoseSpec, params: Any) -> list[_State]:
+    """Drive NPC (NVFormer) over the road and keep its planning states."""
+    from gateway.service.config import load_config, with_target
+    from gateway.service.core import GatewayCore
+    from replay.eval import table2
+    from replay.eval.closed_loop import route_from_road, run_closed_loop
+    from replay.truck.cruise import CruiseController
+    from replay.truck.rig import TruckRig
+
+    approach = table2.APPROACH_M if spec.approach_m is None else float(spec.approach_m)
+    scenario = table2.load_road(spec.road)
+    road = table2.with_approach(scenario, approach)
+    vt = float(spec.v_target)
+    rig = TruckRig(params, road, CruiseController(vt, mass_kg=params.gross_mass_kg), v0=vt)
+    config = with_target(load_config(None, {}), vt)
+    core = GatewayCore(config, table2._predictor("npc_nvformer", None, spec.models_root),
+                       route_from_road(road))
+    capture = _CapturingPlanner(core.planner, spec.every)
+    core.planner = capture
+    distance = min(spec.distance_m, scenario.length)
+    run_closed_loop(rig, core, distance_m=approach + distance, plan_from_m=approach)
+    return capture.states
+
+
+def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[str, Any],
+                   dp_config: Any) -> dict[str, Any]:
+    from gateway.plan.pcc import plan_pcc
+
+    fut = st.futures.astype(np.float64)
+    theta = fut[0, :, 2]
+    c_true, feasible = cost.of(fut, st.v_target)
+    row: dict[str, Any] = {"s": st.s, "v0": st.v0, "v_target": st.v_target,
+                           "road_type": road_type(theta), "candidates": int(fut.shape[0]),
+                           "feasible_share": float(feasible.mean())}
+    if not feasible.any():
+        row["skipped"] = "no feasible candidate"
+        return row
+    best = float(np.min(c_true[feasible]))
+    row["best_true_cost"] = best
+    truth_pred = cost.truth.answer(fut).predictions
+    truth_pick = opt.optimize(0.0, fut, truth_pred, st.v_target, s_start=st.s).index
+    row["band_regret"] = float(c_true[truth_pick]) - best if feasible[truth_pick] else math.nan
+    for name, pred in predictors.items():
+        p = np.asarray(pred.predict(st.samples, st.latest, fut), dtype=np.float64)
+        pc = opt.costs(fut, p, st.v_target)[0]
+        pick = opt.optimize(0.0, fut, p, st.v_target, s_start=st.s).index
+        for k, x in model_figures(pc, pick, c_true, feasible).items():
+            row[f"{name}.{k}"] = x
+    v0 = float(start_speeds(fut[:1])[0])
+    dp = plan_pcc(cost.truth.model, dp_config, theta, v0, st.v_target)
+    c_dp, dp_ok = cost.of(profile_futures(v0, np.asarray(dp.v), theta), st.v_target)
+    row["family_gap"] = best - float(c_dp[0])
+    row["dp_feasible"] = bool(dp_ok[0])
+    # tracking: the driven pick (NVFormer's, at this state) against the next 50 m
+    if math.isfinite(st.realised_v):
+        row["track_dv"] = st.realised_v - float(fut[st.pick, 0, 0])
+        row["track_fuel_ratio"] = st.realised_f / float(truth_pred[st.pick, 0, 2]) \
+            if truth_pred[st.pick, 0, 2] > 1e-6 else math.nan
+    row["driven_pick_infeasible"] = float(not feasible[st.pick])
+    return row
+
+
+def run_road(spec: DiagnoseSpec) -> list[dict[str, Any]]:
+    """The figures of every kept state of one road's drive (a pure function of ``spec``)."""
+    from gateway.plan.pcc import PccConfig
+    from gateway.service.config import load_config
+    from replay.eval import table2
+
+    params = table2.eval_truck(spec.road_index)
+    states = _drive(spec, params)
+    p = load_config(None, {}).planner
+    opt = Optimizer(OptimizerConfig(w1=p.w_fuel, w2=p.w_speed, indifference=p.indifference))
+    cost = TrueCost(TruthPredictor(params), opt.config)
+    predictors = {m: table2._predictor(f"npc_{m}", None, spec.models_root) for m in MODELS
+                  if table2.check_method(f"npc_{m}", None, spec.models_root) is None}
+    # the DP searches at least the candidates' space (the sampler's +/- 3 m/s window) on a
+    # finer grid, with no smoothness penalty: its plan bounds what a family could reach
+    lim = load_config(None, {}).limits
+    win = float(lim.speed_window_mps)
+    dp_config = PccConfig(w1=p.w_fuel, w2=p.w_speed, accel_penalty=0.0, under_mps=win,
+                          over_mps=win, v_min=float(lim.min_speed_mps),
+                          v_max=float(lim.max_speed_mps), n_speeds=61, n_multipliers=32,
+                          max_dv=1.5)
+    rows = []
+    for st in states:
+        row = _state_figures(st, cost, opt, predictors, dp_config)
+        row.update({"road": spec.road, "road_index": spec.road_index,
+                    "mass_kg": params.gross_mass_kg})
+        rows.append(row)
+    return rows
+
+
+# --- the table -------------------------------------------------------------------------------
+
+FIGURES: tuple[str, ...] = ("regret_pick", "regret_argmin", "spearman", "kendall", "top1",
+                            "top5", "infeasible_pick")
+
+
+def _mean(rows: Sequence[dict[str, Any]], key: str) -> float:
+    x = np.array([float(r[key]) for r in rows if key in r], dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else math.nan
+
+
+@dataclass(slots=True)
+class Diagnosis:
+    """Averages per road type and over all states."""
+
+    groups: dict[str, dict[str, float]] = field(default_factory=dict)
+    models: tuple[str, ...] = ()
+    states: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"states": self.states, "models": list(self.models), "groups": self.groups}
+
+
+def aggregate(rows: Sequence[dict[str, Any]]) -> Diagnosis:
+    rows = [r for r in rows if "skipped" not in r]
+    models = tuple(m for m in MODELS if any(f"{m}.regret_pick" in r for r in rows))
+    out = Diagnosis(models=models, states=len(rows))
+    for group in ("all", *ROAD_TYPES):
+        rs = rows if group == "all" else [r for r in rows if r["road_type"] == group]
+        if not rs:
+            continue
+        g: dict[str, float] = {"states": float(len(rs)),
+                               "best_true_cost": _mean(rs, "best_true_cost")}
+        for key in ("family_gap", "band_regret", "track_dv",
+                    "track_fuel_ratio", "driven_pick_infeasible", "feasible_share"):
+            g[key] = _mean(rs, key)
+        g["track_abs_dv"] = float(np.nanmean([abs(r["track_dv"]) for r in rs
+                                              if "track_dv" in r] or [math.nan]))
+        for m in models:
+            for f in FIGURES:
+                g[f"{m}.{f}"] = _mean(rs, f"{m}.{f}")
+            g[f"{m}.regret_pick_pct"] = 100.0 * g[f"{m}.regret_pick"] / g["best_true_cost"]
+        # shares of the group's mean best cost (a state's own best can be ~0 downhill)
+        g["family_gap_pct"] = 100.0 * g["family_gap"] / g["best_true_cost"]
+        g["band_regret_pct"] = 100.0 * g["band_regret"] / g["best_true_cost"]
+        out.groups[group] = g
+    return out
+
+
+def markdown(d: Diagnosis) -> str:
+    """One table: a row per road type, model figures as ``NVFormer / LSTM / Transformer``."""
+    names = " / ".join(d.models)
+    head = ["group", "states", "best cost [L]", "family gap %", "band regret %",
+            f"model regret % ({names})", f"Spearman ({names})", f"Kendall ({names})",
+            f"top-1 ({names})", f"top-5 ({names})", "track |dv| [m/s]", "track fuel ratio",
+            "infeasible driven picks"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def per(g: dict[str, float], f: str, fmt: str) -> str:
+        return " / ".join(fmt.format(g[f"{m}.{f}"]) for m in d.models)
+
+    for name, g in d.groups.items():
+        lines.append("| " + " | ".join([
+            name, f"{g['states']:.0f}", f"{g['best_true_cost']:.3f}",
+            f"{g['family_gap_pct']:.2f}", f"{g['band_regret_pct']:.2f}",
+            per(g, "regret_pick_pct", "{:.2f}"), per(g, "spearman", "{:.2f}"),
+            per(g, "kendall", "{:.2f}"), per(g, "top1", "{:.2f}"), per(g, "top5", "{:.2f}"),
+            f"{g['track_abs_dv']:.3f}", f"{g['track_fuel_ratio']:.3f}",
+            f"{g['driven_pick_infeasible']:.2f}"]) + " |")
+    return "\n".join(lines)
+
+
+def default_specs(roads: Sequence[str] | None = None, *, distance_m: float = 3_000.0,
+                  every: int = 4, approach_m: float | None = None,
+                  models_root: str | None = None) -> list[DiagnoseSpec]:
+    """One drive per road, its target speed cycling through Table II's six."""
+    from replay.eval import table2
+    from replay.truck.scenarios import scenario_names
+
+    names = list(scenario_names())
+    chosen = names if roads is None else list(roads)
+    return [DiagnoseSpec(r, names.index(r), table2.TARGETS[names.index(r) % len(table2.TARGETS)],
+                         distance_m, every, approach_m, models_root) for r in chosen]
+
+
+def run_all(specs: Sequence[DiagnoseSpec], jobs: int = 2, progress: bool = True
+            ) -> list[dict[str, Any]]:
+    """Every road's states, in parallel processes when ``jobs`` > 1 (road order kept)."""
+    from tqdm import tqdm
+
+    from replay.workers import pool_results
+
+    done: dict[str, list[dict[str, Any]]] = {}
+    bar = tqdm(total=len(specs), desc="npc diagnose", unit="road", disable=not progress,
+               dynamic_ncols=True)
+    try:
+        if jobs <= 1:
+            for spec in specs:
+                done[spec.road] = run_road(spec)
+                bar.update(1)
+        else:
+            for rows in pool_results(run_road, specs, jobs, maxtasksperchild=4):
+                if rows:
+                    done[rows[0]["road"]] = rows
+                bar.update(1)
+    finally:
+        bar.close()
+    return [r for spec in specs for r in done.get(spec.road, [])]
+
+
+def write_outputs(out_dir: Any, rows: Sequence[dict[str, Any]], d: Diagnosis,
+                  table: str) -> None:
+    import csv
+    import json
+    from pathlib import Path
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    keys = sorted({k for r in rows for k in r})
+    with (out / "states.csv").open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    (out / "table.md").write_text(table + "\n", encoding="utf-8")
+    (out / "summary.json").write_text(json.dumps(d.to_json(), indent=1), encoding="utf-8")

@@ -1,0 +1,83 @@
+"""The planner instrument: ranking statistics, road types, regret, and one real road."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gateway.features import DS, L_F
+from gateway.plan.optimize import OptimizerConfig
+from replay.eval import diagnose as dg
+from replay.eval.truth import TruthPredictor
+from replay.truck.params import TruckParams
+
+
+def test_rank_correlations_match_textbook_values():
+    a = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    b = np.array([2.0, 1.0, 4.0, 3.0, 5.0])
+    assert dg.spearman(a, b) == pytest.approx(0.8)
+    assert dg.kendall(a, b) == pytest.approx(0.6)
+    assert dg.spearman(a, np.exp(a)) == pytest.approx(1.0)
+    assert dg.kendall(a, -a) == pytest.approx(-1.0)
+    assert list(dg.ranks(np.array([3.0, 1.0, 3.0]))) == [1.5, 0.0, 1.5]
+
+
+@pytest.mark.parametrize(("grades", "kind"), [
+    (np.zeros(L_F), "flat"),
+    (np.full(L_F, 0.01), "climb"),
+    (np.full(L_F, -0.01), "descent"),
+    (np.concatenate([np.full(30, 0.02), np.full(30, -0.02)]), "crest"),
+    (np.tile([0.006, 0.006, -0.006, -0.006], 15), "undulating"),
+])
+def test_road_types(grades, kind):
+    assert dg.road_type(np.arctan(grades)) == kind
+
+
+def test_model_figures_of_a_perfect_and_a_reversed_model():
+    true = np.array([3.0, 1.0, 2.0, 5.0, 4.0, 6.0])
+    ok = np.ones(6, bool)
+    perfect = dg.model_figures(true.copy(), 1, true, ok)
+    assert perfect["regret_pick"] == 0.0 and perfect["top1"] == 1.0
+    assert perfect["spearman"] == pytest.approx(1.0) and perfect["kendall"] == pytest.approx(1.0)
+    rev = dg.model_figures(-true, 5, true, ok)
+    assert rev["regret_pick"] == pytest.approx(5.0) and rev["regret_argmin"] == pytest.approx(5.0)
+    assert rev["spearman"] == pytest.approx(-1.0) and rev["top1"] == 0.0 and rev["top5"] == 0.0
+    ok[1] = False  # the truly best is infeasible: the best feasible one counts
+    picked_infeasible = dg.model_figures(true.copy(), 1, true, ok)
+    assert picked_infeasible["infeasible_pick"] == 1.0
+    assert math.isnan(picked_infeasible["regret_pick"])
+    assert math.isnan(picked_infeasible["regret_argmin"])  # the model cannot know either
+    assert picked_infeasible["top1"] == 1.0  # among the feasible ones it ranks right
+
+
+def test_true_cost_prices_speed_error_and_the_speed_left_below_target():
+    cost = dg.TrueCost(TruthPredictor(TruckParams.default(40_000.0)), OptimizerConfig())
+    v = np.full(L_F, 22.0)
+    theta = np.zeros(L_F)
+    on = dg.profile_futures(22.0, v, theta)
+    slow_end = dg.profile_futures(22.0, np.linspace(22.0, 21.0, L_F), theta)
+    c_on, ok_on = cost.of(on, 22.0)
+    c_off, _ = cost.of(on, 21.0)  # the same drive against a lower target
+    c_slow, _ = cost.of(slow_end, 22.0)
+    assert ok_on[0] and c_off[0] == pytest.approx(c_on[0] + 0.1 * 1.0)
+    fuel_slow = TruthPredictor(TruckParams.default(40_000.0)).answer(slow_end).predictions
+    # the slow end is charged the fuel value of the kinetic energy it left behind
+    assert c_slow[0] > float(fuel_slow[0, :, 2].sum()) + 0.1 * abs(slow_end[0, :, 0].mean() - 22)
+    assert on[0, 1, 1] == 0.0 and slow_end[0, 1, 1] < 0.0 and DS == 50.0
+
+
+def test_one_road_gives_the_figures_of_every_state():
+    rows = dg.run_road(dg.DiagnoseSpec("uphill_gentle", 13, 21.0, distance_m=800.0, every=2,
+                                       approach_m=0.0))
+    assert len(rows) >= 5
+    r = rows[-2]
+    assert r["road_type"] in dg.ROAD_TYPES and r["candidates"] >= 100
+    for m in dg.MODELS:
+        assert r[f"{m}.regret_pick"] >= -1e-12 or math.isnan(r[f"{m}.regret_pick"])
+        assert -1.0 <= r[f"{m}.spearman"] <= 1.0
+    assert math.isfinite(r["family_gap"]) and "track_dv" in r  # the next 50 m were seen
+    d = dg.aggregate(rows)
+    assert d.states == len(rows) and "all" in d.groups
+    assert "| all |" in dg.markdown(d)
