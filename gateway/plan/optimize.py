@@ -1,5 +1,10 @@
 """Fuel-saving optimizer: the cheapest candidate under C = w1 sum(f) + w2 |mean(v) - v_t|.
 
+With ``time_price`` > 0 the mean-speed term is replaced by a price of time:
+C = w1 sum(f) + time_price x duration, the duration from the candidate's speeds over each
+50 m segment (the start speed from the first point's acceleration). That is the oracle's
+cost (fuel at a given trip time) on the look-ahead instead of the whole route.
+
 Candidates whose future or prediction holds a NaN/inf anywhere are excluded; if none
 is left, ``PlanningError``. Ranking: cost ascending, ties broken by the smaller
 ``|mean(v) - v_target|``, then by the lower candidate index (deterministic).
@@ -29,14 +34,26 @@ class OptimizerConfig:
     w2: float = 0.1  # weight of the mean-speed deviation [1/(m/s)]
     # relative cost band within which the candidate nearest the target speed is preferred
     indifference: float = 0.02
+    # price of time [L/s] instead of the mean-speed term (0 = the paper's cost)
+    time_price: float = 0.0
     ds: float = DS
 
     def __post_init__(self) -> None:
-        if not (self.w1 >= 0 and self.w2 >= 0):
-            raise ValueError(f"optimizer weights must be >= 0, got {self.w1}, {self.w2}")
+        if not (self.w1 >= 0 and self.w2 >= 0 and self.time_price >= 0):
+            raise ValueError(f"optimizer weights must be >= 0, got {self.w1}, {self.w2}, "
+                             f"{self.time_price}")
         if not 0.0 <= self.indifference < 1.0:
             raise ValueError(f"optimizer indifference must be in [0, 1), got "
                              f"{self.indifference}")
+
+
+def durations(futures: np.ndarray, ds: float = DS) -> np.ndarray:
+    """(n,) time [s] each candidate takes over its segments (mean of the end speeds per
+    segment; the start speed from the first point: a_0 = (v_0^2 - v_start^2) / (2 ds))."""
+    v = futures[:, :, 0]
+    v_start = np.sqrt(np.maximum(v[:, 0] ** 2 - 2.0 * ds * futures[:, 0, 1], 0.0))
+    prev = np.concatenate([v_start[:, None], v[:, :-1]], axis=1)
+    return (ds / np.maximum(0.5 * (prev + v), 0.1)).sum(axis=1)
 
 
 class Optimizer:
@@ -57,7 +74,11 @@ class Optimizer:
             fuel = pred[:, :, 2].sum(axis=1)
             mean_v = fut[:, :, 0].mean(axis=1)
             dev = np.abs(mean_v - v_target)
-            total = self.config.w1 * fuel + self.config.w2 * dev
+            if self.config.time_price > 0.0:
+                total = self.config.w1 * fuel + self.config.time_price * durations(
+                    fut, self.config.ds)
+            else:
+                total = self.config.w1 * fuel + self.config.w2 * dev
         ok &= np.isfinite(total)
         total = np.where(ok, total, np.nan)
         return total, fuel, mean_v, dev

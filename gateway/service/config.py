@@ -57,6 +57,9 @@ class PlannerConfig:
     # candidates within this share of the best cost count as equally good; of those the
     # one nearest the target speed point by point is driven (0 = the plain arg-min)
     indifference: float = 0.02
+    # price of time [L/s] in the cost instead of the mean-speed term: C = w1 sum(f) +
+    # time_price x duration over the look-ahead (0 = the paper's cost)
+    time_price: float = 0.0
     x: int = 20  # candidates per anchor bound: x^2 candidate futures
     v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
     # plan from where the last plan said the truck should be (its speed at the present
@@ -127,6 +130,7 @@ class GatewayConfig:
         _check(0 < p.v_d <= 10, "planner.v_d", "0 < v_d <= 10 m/s", p.v_d)
         _check(0 <= p.indifference < 0.2, "planner.indifference", "0 <= x < 0.2",
                p.indifference)
+        _check(0 <= p.time_price < 1.0, "planner.time_price", "0 <= x < 1 L/s", p.time_price)
         _check(0 <= p.continuity_band_mps <= 5, "planner.continuity_band_mps", "0..5 m/s",
                p.continuity_band_mps)
         _check(0 < p.plan_timeout_s <= 10, "planner.plan_timeout_s", "0 < t <= 10 s",

@@ -200,6 +200,7 @@ def planner_from_config(config: GatewayConfig, predictor: Predictor,
                            window_mps=lim.speed_window_mps)
     return Planner(predictor, tracker, config=PlanStepConfig(v_target=p.target_speed_mps),
                    futures=futures, optimizer=OptimizerConfig(w1=p.w_fuel, w2=p.w_speed,
+                                                            time_price=p.time_price,
                                                             indifference=p.indifference))
 
 

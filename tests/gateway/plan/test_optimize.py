@@ -120,3 +120,28 @@ def test_indifference_validated():
         OptimizerConfig(indifference=-0.1)
     with pytest.raises(ValueError, match="indifference"):
         OptimizerConfig(indifference=1.0)
+
+
+def test_time_price_replaces_the_mean_speed_term():
+    from gateway.plan.optimize import durations
+
+    n, l_f = 2, 60
+    fut = np.zeros((n, l_f, 3))
+    fut[0, :, 0] = 20.0  # slow and frugal
+    fut[1, :, 0] = 22.0  # fast and thirsty
+    fut[:, 0, 1] = 0.0  # both start at their speed
+    fut[1, 0, 1] = (22.0 ** 2 - 20.0 ** 2) / (2 * 50.0)  # the fast one starts at 20 m/s too
+    dur = durations(fut)
+    assert dur[0] == pytest.approx(3000.0 / 20.0)
+    assert 3000.0 / 22.0 < dur[1] < 3000.0 / 21.0
+    pred = np.zeros((n, l_f, 3))
+    pred[0, :, 2] = 0.7 / l_f
+    pred[1, :, 2] = 0.8 / l_f
+    cheap_time = Optimizer(OptimizerConfig(time_price=0.0005, indifference=0.0))
+    dear_time = Optimizer(OptimizerConfig(time_price=0.02, indifference=0.0))
+    assert cheap_time.optimize(0, fut, pred, 22.0, 0.0).index == 0
+    assert dear_time.optimize(0, fut, pred, 22.0, 0.0).index == 1
+    total = dear_time.costs(fut, pred, 22.0)[0]
+    assert total == pytest.approx([0.7 + 0.02 * dur[0], 0.8 + 0.02 * dur[1]])
+    with pytest.raises(ValueError):
+        OptimizerConfig(time_price=-0.001)
