@@ -212,7 +212,16 @@ class TruckEcus:
         self.params = params
         self._noise = _Noise(cfg.seed, cfg.noise)
         self._ref_nm = params.engine.reference_torque_nm
-        t0 = start_t + CLAIM_WAIT_S
+        self._make_packers()
+        self.ec1_payload = ec1_payload(params)
+        self._make_schedule(start_t + CLAIM_WAIT_S)
+        self._trip0: float | None = None
+        self._pending: list[Frame] = []  # BAM data packets not yet due
+        self._tsc1_next = -1.0  # next transmission TSC1 while shifting
+        self._tsc1_active = False
+
+    def _make_packers(self) -> None:
+        """One DBC packer per broadcast message, for the signals the ECUs fill."""
         self.eec1 = packer(
             "EEC1",
             (
@@ -236,11 +245,7 @@ class TruckEcus:
         )
         self.lfe1 = packer(
             "LFE1",
-            (
-                "EngineFuelRate",
-                "EngineInstantaneousFuelEconomy",
-                "EngineAverageFuelEconomy",
-            ),
+            ("EngineFuelRate", "EngineInstantaneousFuelEconomy", "EngineAverageFuelEconomy"),
         )
         self.ccvs1_engine = packer(
             "CCVS1",
@@ -252,32 +257,20 @@ class TruckEcus:
                 "CruiseControlStates",
             ),
         )
-        self.ccvs1_cab = packer(
-            "CCVS1",
-            (
-                "ParkingBrakeSwitch",
-                "BrakeSwitch",
-                "ClutchSwitch",
-            ),
-        )
+        self.ccvs1_cab = packer("CCVS1", ("ParkingBrakeSwitch", "BrakeSwitch", "ClutchSwitch"))
         self.vdhr = packer(
-            "VDHR",
-            (
-                "HighResolutionTotalVehicleDistance",
-                "HighResolutionTripDistance",
-            ),
+            "VDHR", ("HighResolutionTotalVehicleDistance", "HighResolutionTripDistance")
         )
         self.etc2 = packer(
             "ETC2",
-            (
-                "TransmissionSelectedGear",
-                "TransmissionActualGearRatio",
-                "TransmissionCurrentGear",
-            ),
+            ("TransmissionSelectedGear", "TransmissionActualGearRatio", "TransmissionCurrentGear"),
         )
         self.vds = packer("VDS", ("NavigationBasedVehicleSpeed", "Pitch", "Altitude"))
-        self.ec1_payload = ec1_payload(params)
-        pid = build_id
+
+    def _make_schedule(self, t0: float) -> None:
+        """Each periodic message's identifier, period and first time (staggered after
+        the address claim at ``t0`` as on the reference truck)."""
+        cfg, pid = self.cfg, build_id
         self._eec1 = _Periodic(pid(3, pgns.EEC1, ENGINE_SA), cfg.eec1_period_s, t0)
         self._eec2 = _Periodic(pid(3, pgns.EEC2, ENGINE_SA), cfg.eec2_period_s, t0 + 0.003)
         self._lfe1 = _Periodic(pid(6, pgns.LFE1, ENGINE_SA), cfg.lfe1_period_s, t0 + 0.005)
@@ -287,10 +280,6 @@ class TruckEcus:
         self._vds = _Periodic(pid(6, pgns.VDS, NAV_SA), cfg.vds_period_s, t0 + 0.027)
         self._vdhr = _Periodic(pid(6, pgns.VDHR, ENGINE_SA), cfg.vdhr_period_s, t0 + 0.061)
         self._ec1 = _Periodic(0, cfg.ec1_period_s, t0 + 0.5)
-        self._trip0: float | None = None
-        self._pending: list[Frame] = []  # BAM data packets not yet due
-        self._tsc1_next = -1.0  # next transmission TSC1 while shifting
-        self._tsc1_active = False
 
     # ------------------------------------------------------------------ broadcast
     def due(
