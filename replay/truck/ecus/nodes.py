@@ -290,10 +290,39 @@ class TruckEcus:
         cruise_enabled: bool,
         out: list[Frame],
     ) -> None:
-        """Append every frame due at or before ``t`` (from the state ``st`` at t)."""
-        nz = self._noise
-        cfg = self.cfg
-        p = self._eec1
+        """Append every frame due at or before ``t`` (from the state ``st`` at t).
+
+        One step per message group, in this order (it fixes the frames' order on the
+        bus and the noise draws). Runs every simulated tick: each due check is inline,
+        so a tick with nothing due costs no call.
+        """
+        if self._eec1.next_t <= t:
+            self._send_eec1(t, st, out)
+        if self._eec2.next_t <= t:
+            self._send_eec2(t, st, out)
+        if self._lfe1.next_t <= t:
+            self._send_lfe1(t, st, out)
+        if self._ccvs1.next_t <= t:
+            self._send_engine_ccvs1(t, st, cruise_set_mps, cruise_enabled, out)
+        if self._ccvs1c.next_t <= t:
+            self._send_cab_ccvs1(t, st, out)
+        if self._etc2.next_t <= t:
+            self._send_etc2(t, st, out)
+        if self._vds.next_t <= t:
+            self._send_vds(t, st, out)
+        if self._vdhr.next_t <= t:
+            self._send_vdhr(t, st, out)
+        if self.cfg.transmission_tsc1 and (st.shifting or self._tsc1_active):
+            self._transmission_tsc1(t, st, out)
+        if self._ec1.next_t <= t:
+            self._announce_ec1(t)
+        if self._pending and self._pending[0].t <= t:
+            self._send_pending(t, out)
+
+    def _send_eec1(self, t: float, st: PlantState, out: list[Frame]) -> None:
+        """EEC1 (engine): torque mode, actual/demand torque, crank speed with jitter, and
+        the controlling source address (the transmission's while it shifts)."""
+        nz, cfg, p = self._noise, self.cfg, self._eec1
         while p.next_t <= t:
             # SPN 513 (1 %) + SPN 4154 (0.125 %): split the value rounded to 1/8 %
             pct = math.floor((st.torque_pct + cfg.torque_sigma_pct * nz()) * 8.0 + 0.5) * 0.125
@@ -317,25 +346,19 @@ class TruckEcus:
                 )
             )
             p.next_t += p.period
+
+    def _send_eec2(self, t: float, st: PlantState, out: list[Frame]) -> None:
+        """EEC2 (engine): accelerator pedal, its low-idle switch, load at current speed."""
         p = self._eec2
         while p.next_t <= t:
             ped = st.accel_pedal_pct
-            out.append(
-                Frame(
-                    p.next_t,
-                    p.arbitration_id,
-                    self.eec2.pack(
-                        (
-                            1 if ped <= 0.0 else 0,
-                            0,
-                            ped,
-                            st.engine_load_pct,
-                        )
-                    ),
-                )
-            )
+            data = self.eec2.pack((1 if ped <= 0.0 else 0, 0, ped, st.engine_load_pct))
+            out.append(Frame(p.next_t, p.arbitration_id, data))
             p.next_t += p.period
-        p = self._lfe1
+
+    def _send_lfe1(self, t: float, st: PlantState, out: list[Frame]) -> None:
+        """LFE1 (engine): fuel rate with noise, instantaneous and average fuel economy."""
+        cfg, nz, p = self.cfg, self._noise, self._lfe1
         while p.next_t <= t:
             fuel = st.fuel_rate_lph * (1.0 + cfg.fuel_sigma_rel * nz()) if st.fuel_rate_lph else 0.0
             kmh = st.v * KMH_PER_MPS
@@ -345,96 +368,82 @@ class TruckEcus:
             avg = (st.s - self._trip0) / 1000.0 / st.fuel_l if st.fuel_l > 1e-3 else None
             out.append(Frame(p.next_t, p.arbitration_id, self.lfe1.pack((fuel, inst, avg))))
             p.next_t += p.period
-        p = self._ccvs1
+
+    def _send_engine_ccvs1(
+        self,
+        t: float,
+        st: PlantState,
+        cruise_set_mps: float | None,
+        cruise_enabled: bool,
+        out: list[Frame],
+    ) -> None:
+        """CCVS1 from the engine: wheel speed with ripple and the cruise control state."""
+        cfg, nz, p = self.cfg, self._noise, self._ccvs1
         while p.next_t <= t:
             v = st.v + cfg.speed_sigma_mps * nz() if st.v > 0.05 else 0.0
             set_kmh = None if cruise_set_mps is None else cruise_set_mps * KMH_PER_MPS
-            out.append(
-                Frame(
-                    p.next_t,
-                    p.arbitration_id,
-                    self.ccvs1_engine.pack(
-                        (
-                            v * KMH_PER_MPS,
-                            1 if st.cruise_active else 0,
-                            1 if cruise_enabled else 0,
-                            set_kmh,
-                            1 if st.cruise_active else 0,
-                        )
-                    ),
-                )
+            cruise = 1 if st.cruise_active else 0
+            data = self.ccvs1_engine.pack(
+                (v * KMH_PER_MPS, cruise, 1 if cruise_enabled else 0, set_kmh, cruise)
             )
+            out.append(Frame(p.next_t, p.arbitration_id, data))
             p.next_t += p.period
+
+    def _send_cab_ccvs1(self, t: float, st: PlantState, out: list[Frame]) -> None:
+        """CCVS1 from the cab controller: parking brake, brake and clutch switches (its
+        schedule runs on even when ``cab_ccvs1`` is off, sending nothing)."""
         p = self._ccvs1c
         while p.next_t <= t:
-            if cfg.cab_ccvs1:
-                out.append(
-                    Frame(
-                        p.next_t,
-                        p.arbitration_id,
-                        self.ccvs1_cab.pack(
-                            (
-                                0,
-                                1 if st.brake > 0.0 else 0,
-                                1 if st.clutch_pressed else 0,
-                            )
-                        ),
-                    )
-                )
+            if self.cfg.cab_ccvs1:
+                brake = 1 if st.brake > 0.0 else 0
+                data = self.ccvs1_cab.pack((0, brake, 1 if st.clutch_pressed else 0))
+                out.append(Frame(p.next_t, p.arbitration_id, data))
             p.next_t += p.period
+
+    def _send_etc2(self, t: float, st: PlantState, out: list[Frame]) -> None:
+        """ETC2 (transmission): selected and current gear (0 while shifting), ratio."""
         p = self._etc2
         while p.next_t <= t:
-            out.append(
-                Frame(
-                    p.next_t,
-                    p.arbitration_id,
-                    self.etc2.pack(
-                        (
-                            st.selected_gear,
-                            st.gear_ratio if st.gear else None,
-                            st.gear,
-                        )
-                    ),
-                )
-            )
+            ratio = st.gear_ratio if st.gear else None
+            data = self.etc2.pack((st.selected_gear, ratio, st.gear))
+            out.append(Frame(p.next_t, p.arbitration_id, data))
             p.next_t += p.period
-        p = self._vds
+
+    def _send_vds(self, t: float, st: PlantState, out: list[Frame]) -> None:
+        """VDS (navigation): GPS speed, pitch and altitude, each with sensor noise."""
+        cfg, nz, p = self.cfg, self._noise, self._vds
         while p.next_t <= t:
             pitch = math.degrees(st.slope_rad) + cfg.pitch_sigma_deg * nz()
             alt = st.altitude_m + cfg.altitude_sigma_m * nz()
             gps = max(0.0, st.v + 0.05 * nz()) * KMH_PER_MPS
             out.append(Frame(p.next_t, p.arbitration_id, self.vds.pack((gps, pitch, alt))))
             p.next_t += p.period
+
+    def _send_vdhr(self, t: float, st: PlantState, out: list[Frame]) -> None:
+        """VDHR (engine): total vehicle distance (odometer) and trip distance."""
         p = self._vdhr
         while p.next_t <= t:
             if self._trip0 is None:
                 self._trip0 = st.s
             total = self.cfg.odometer0_m + st.s
-            out.append(
-                Frame(
-                    p.next_t,
-                    p.arbitration_id,
-                    self.vdhr.pack(
-                        (
-                            total,
-                            st.s - self._trip0,
-                        )
-                    ),
-                )
-            )
+            data = self.vdhr.pack((total, st.s - self._trip0))
+            out.append(Frame(p.next_t, p.arbitration_id, data))
             p.next_t += p.period
-        if cfg.transmission_tsc1 and (st.shifting or self._tsc1_active):
-            self._transmission_tsc1(t, st, out)
+
+    def _announce_ec1(self, t: float) -> None:
+        """EC1 by BAM: queue the announce and its data packets, sent as they fall due."""
         p = self._ec1
         while p.next_t <= t:
             self._pending.extend(bam_frames(p.next_t, pgns.EC1, self.ec1_payload, ENGINE_SA))
             p.next_t += p.period
-        if self._pending and self._pending[0].t <= t:
-            k = 0
-            while k < len(self._pending) and self._pending[k].t <= t:
-                k += 1
-            out.extend(self._pending[:k])
-            del self._pending[:k]
+
+    def _send_pending(self, t: float, out: list[Frame]) -> None:
+        """Move the queued BAM frames due at or before ``t`` to ``out``."""
+        k = 0
+        while k < len(self._pending) and self._pending[k].t <= t:
+            k += 1
+        out.extend(self._pending[:k])
+        del self._pending[:k]
 
     def _transmission_tsc1(self, t: float, st: PlantState, out: list[Frame]) -> None:
         """TSC1 from the transmission (SA 0x03) to the engine while a shift runs: speed
