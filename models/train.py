@@ -21,7 +21,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -168,6 +168,34 @@ def evaluate_loss(model: nn.Module, data: TensorWindows, idx: np.ndarray, batch:
     return float(total[0] / max(1.0, float(total[1])))
 
 
+@dataclass
+class _Run:
+    """One training run: what it trains with and how far it got (shared by its steps)."""
+
+    cfg: ModelConfig
+    tcfg: TrainConfig
+    d: Dist
+    threads: int
+    data: TensorWindows
+    norm: Normalization
+    model: nn.Module
+    net: nn.Module  # the model, or its DistributedDataParallel wrapper
+    averaged: nn.Module  # what is validated and saved: the model or its EMA
+    opt: torch.optim.Optimizer
+    lr: float
+    steps_per_epoch: int
+    mass_aux: float
+    mass_scale: tuple[float, float] | None  # (mean, std) kg: the auxiliary target
+    data_summary: dict[str, Any]
+    t0: float = 0.0
+    bar: Any = None
+    step: int = 0
+    history: list[dict[str, float]] = field(default_factory=list)
+    best: tuple[float, int] = (math.inf, -1)  # (validation loss, epoch)
+    stale: int = 0
+    schedule: tuple[int, int] = (0, 0)  # (warm-up epochs, total epochs)
+
+
 def train(
     kind: str,
     ws: WindowSet,
@@ -178,6 +206,12 @@ def train(
     progress: bool = True,
     d: Dist | None = None,
 ) -> dict[str, Any]:
+    """Train a ``kind`` model on ``ws`` into ``out_dir``; the training summary.
+
+    Steps: threads and seeds, the windows to use, the auxiliary mass task, data and
+    model, then the epochs (train, validate, re-fit the schedule, checkpoint, stop?) and
+    the final files.
+    """
     d = d or Dist()
     threads = tcfg.threads or max(1, (os.cpu_count() or 1) // d.world)
     torch.set_num_threads(threads)
@@ -185,6 +219,33 @@ def train(
     rng = np.random.default_rng(tcfg.seed)  # same permutation on every rank
     device = torch.device(f"cuda:{d.local_rank}" if torch.cuda.is_available() else "cpu")
     cfg = model_cfg or config_for(kind)
+    train_idx, val_idx = _window_indices(ws, tcfg)
+    cfg, mass_aux, mass_scale = _mass_task(cfg, ws, train_idx)
+    run = _build_run(ws, cfg, tcfg, d, threads, device, train_idx, mass_aux, mass_scale)
+    run.t0 = time.monotonic()
+    if d.main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        log.info("%s: %d params, %d train / %d val windows, world %d, %d threads",
+                 cfg.kind, sum(p.numel() for p in run.model.parameters()), train_idx.size,
+                 val_idx.size, d.world, threads)
+    if progress and d.main:
+        from tqdm import tqdm
+
+        run.bar = tqdm(total=tcfg.epochs * run.steps_per_epoch, desc=f"train {cfg.kind}",
+                       unit="batch", file=sys.stderr, dynamic_ncols=True)
+    stop_reason = _run_epochs(run, ws, train_idx, val_idx, rng, out_dir)
+    if run.bar is not None:
+        run.bar.close()
+    summary = _train_summary(tcfg, run.history, run.best, time.monotonic() - run.t0, d,
+                             threads, stop_reason, run.schedule)
+    if d.main:
+        _write_final(out_dir, cfg, summary, run.data_summary)
+    return summary
+
+
+def _window_indices(ws: WindowSet, tcfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(training, validation) window indices; the training ones subsampled to
+    ``max_train_windows``. InputFormatError when either split is empty."""
     train_idx, val_idx = ws.indices("train"), ws.indices("val")
     if train_idx.size == 0 or val_idx.size == 0:
         raise InputFormatError(
@@ -194,15 +255,30 @@ def train(
         train_idx = np.sort(
             np.random.default_rng(tcfg.seed).choice(train_idx, tcfg.max_train_windows, False)
         )
+    return train_idx, val_idx
+
+
+def _mass_task(cfg: ModelConfig, ws: WindowSet, train_idx: np.ndarray
+               ) -> tuple[ModelConfig, float, tuple[float, float] | None]:
+    """(config, mass_aux weight, (mean, std) kg of the target): the auxiliary gross-mass
+    task, turned off (with a warning, and recorded as mass_aux 0) when the trips carry
+    no masses."""
     mass_aux = float(getattr(cfg, "mass_aux", 0.0))  # NVFormer only (baselines: 0)
-    mass_scale: tuple[float, float] | None = None  # (mean, std) kg: the auxiliary target
-    if mass_aux > 0:
-        try:
-            mass_scale = mass_stats(ws, train_idx)
-        except InputFormatError as e:
-            log.warning("%s: training without the auxiliary mass loss (the checkpoint "
-                        "records mass_aux 0)", e)
-            cfg, mass_aux = replace(cfg, mass_aux=0.0), 0.0
+    if mass_aux <= 0:
+        return cfg, mass_aux, None
+    try:
+        return cfg, mass_aux, mass_stats(ws, train_idx)
+    except InputFormatError as e:
+        log.warning("%s: training without the auxiliary mass loss (the checkpoint "
+                    "records mass_aux 0)", e)
+        return replace(cfg, mass_aux=0.0), 0.0, None
+
+
+def _build_run(ws: WindowSet, cfg: ModelConfig, tcfg: TrainConfig, d: Dist, threads: int,
+               device: torch.device, train_idx: np.ndarray, mass_aux: float,
+               mass_scale: tuple[float, float] | None) -> _Run:
+    """Normalisation (training split), tensors, model (DDP-wrapped under torchrun),
+    optimizer, weight average and the data summary the checkpoints carry."""
     norm = Normalization(*fit_normalization_arrays(ws.train_points()))
     data = TensorWindows(ws, norm, device)
     torch.manual_seed(tcfg.seed)  # identical initial weights on every rank
@@ -214,7 +290,7 @@ def train(
         )
     lr = tcfg.lr if tcfg.lr is not None else tcfg.lr_by_kind[cfg.kind]
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=tcfg.weight_decay)
-    averaged = _averaged(model, tcfg.ema)  # what is validated and saved: model or its EMA
+    averaged = _averaged(model, tcfg.ema)
     per_rank = _shard(train_idx, d, None).size
     steps_per_epoch = max(1, math.ceil(per_rank / tcfg.batch_size))
     data_summary = ws.summary()
@@ -222,107 +298,116 @@ def train(
         data_summary["train_windows_used"] = int(train_idx.size)
     if mass_scale is not None:  # how the mass head's output maps back to kg (evaluate)
         data_summary["mass_scale_kg"] = list(mass_scale)
-    history: list[dict[str, float]] = []
-    best = (math.inf, -1)
-    stale = 0
-    step = 0
-    t0 = time.monotonic()
-    if d.main:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        log.info("%s: %d params, %d train / %d val windows, world %d, %d threads",
-                 cfg.kind, sum(p.numel() for p in model.parameters()), train_idx.size,
-                 val_idx.size, d.world, threads)
-    bar_total = tcfg.epochs * steps_per_epoch
-    bar = None
-    if progress and d.main:
-        from tqdm import tqdm
+    return _Run(cfg, tcfg, d, threads, data, norm, model, net, averaged, opt, lr,
+                steps_per_epoch, mass_aux, mass_scale, data_summary,
+                schedule=(tcfg.warmup_epochs, tcfg.epochs))
 
-        bar = tqdm(total=bar_total, desc=f"train {cfg.kind}", unit="batch", file=sys.stderr,
-                   dynamic_ncols=True)
-    stop_reason = "epochs"
-    schedule = (tcfg.warmup_epochs, tcfg.epochs)
+
+def _run_epochs(run: _Run, ws: WindowSet, train_idx: np.ndarray, val_idx: np.ndarray,
+                rng: np.random.Generator, out_dir: Path) -> str:
+    """The epochs until the last, early stopping or the time limit; why they stopped."""
+    tcfg, d = run.tcfg, run.d
     for epoch in range(tcfg.epochs):
-        net.train()
+        run.net.train()
         shard = _shard(train_idx, d, rng, ws.set_index, tcfg.group)
-        loss_sum, seen = 0.0, 0
-        for k in range(steps_per_epoch):
-            b_np = shard[k * tcfg.batch_size : (k + 1) * tcfg.batch_size]
-            if b_np.size == 0:
-                break
-            for group in opt.param_groups:
-                group["lr"] = lr_at(step, steps_per_epoch, tcfg, lr, schedule)
-            b = torch.from_numpy(b_np).to(device)
-            sets, inverse, latest, futures, target = data.batch(b)
-            if mass_scale is not None:
-                out, mass = net(sets, latest, futures, inverse, with_mass=True)
-                loss = nn.functional.mse_loss(out, target)
-                m_true, known = data.mass_target(b, *mass_scale)
-                aux = ((mass - m_true) ** 2 * known).sum() / known.sum().clamp(min=1)
-                loss_total = loss + mass_aux * aux
-            else:
-                out = net(sets, latest, futures, inverse)
-                loss_total = loss = nn.functional.mse_loss(out, target)
-            opt.zero_grad(set_to_none=True)
-            loss_total.backward()
-            if tcfg.grad_clip > 0:
-                nn.utils.clip_grad_norm_(net.parameters(), tcfg.grad_clip)
-            opt.step()
-            if averaged is not model:
-                averaged.update_parameters(model)
-            step += 1
-            loss_sum += float(loss.detach()) * b_np.size
-            seen += b_np.size
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(epoch=epoch + 1, loss=f"{loss_sum / seen:.5f}")
-        train_loss = loss_sum / max(1, seen)
-        if d.enabled:
-            t = torch.tensor([loss_sum, float(seen)], dtype=torch.float64)
-            dist.all_reduce(t)
-            train_loss = float(t[0] / max(1.0, float(t[1])))
-        val_loss = evaluate_loss(averaged, data, val_idx, 4 * tcfg.batch_size, d)
-        elapsed = time.monotonic() - t0
+        train_loss = _train_epoch(run, shard, epoch)
+        val_loss = evaluate_loss(run.averaged, run.data, val_idx, 4 * tcfg.batch_size, d)
+        elapsed = time.monotonic() - run.t0
         if tcfg.time_limit_s:  # re-fit as epochs slow down (shared machines): only shrinks
-            schedule = _fit_schedule(tcfg, elapsed, d, epoch + 1, schedule)
-        history.append({"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
-                        "lr": opt.param_groups[0]["lr"], "time_s": round(elapsed, 2)})
-        improved = val_loss < best[0] - tcfg.min_delta
+            run.schedule = _fit_schedule(tcfg, elapsed, d, epoch + 1, run.schedule)
+        run.history.append({"epoch": epoch + 1, "train_loss": train_loss,
+                            "val_loss": val_loss, "lr": run.opt.param_groups[0]["lr"],
+                            "time_s": round(elapsed, 2)})
+        improved = val_loss < run.best[0] - tcfg.min_delta
         if improved:
-            best, stale = (val_loss, epoch + 1), 0
+            run.best, run.stale = (val_loss, epoch + 1), 0
         else:
-            stale += 1
+            run.stale += 1
         if d.main:
-            if bar is not None:
-                bar.set_postfix(epoch=epoch + 1, loss=f"{train_loss:.5f}", val=f"{val_loss:.5f}")
-            log.info("epoch %d train %.6f val %.6f%s", epoch + 1, train_loss, val_loss,
-                     " *" if improved else "")
-            summary = _train_summary(tcfg, history, best, elapsed, d, threads, "running",
-                                     schedule)
-            ckpt = Checkpoint(cfg, _weights(averaged), norm, data_summary, summary)
-            save_checkpoint(ckpt, out_dir / "last.pt")
-            if improved:
-                save_checkpoint(ckpt, out_dir / "model.pt")
-        if stale >= tcfg.patience:
-            stop_reason = f"early stop: no better validation loss for {tcfg.patience} epochs"
-            break
+            _end_epoch(run, epoch, train_loss, val_loss, improved, elapsed, out_dir)
+        if run.stale >= tcfg.patience:
+            return f"early stop: no better validation loss for {tcfg.patience} epochs"
         if tcfg.time_limit_s and elapsed >= tcfg.time_limit_s:
-            stop_reason = f"time limit {tcfg.time_limit_s:.0f} s"
-            break
-    if bar is not None:
-        bar.close()
-    elapsed = time.monotonic() - t0
-    summary = _train_summary(tcfg, history, best, elapsed, d, threads, stop_reason, schedule)
-    if d.main:
-        from models.checkpoint import load_checkpoint
+            return f"time limit {tcfg.time_limit_s:.0f} s"
+    return "epochs"
 
-        best_ckpt = load_checkpoint(out_dir / "model.pt")
-        best_ckpt.train_summary = summary
-        save_checkpoint(best_ckpt, out_dir / "model.pt")
-        (out_dir / "train_summary.json").write_text(
-            json.dumps({"model": asdict(cfg), "training": summary, "data": data_summary},
-                       indent=2) + "\n"
-        )
-    return summary
+
+def _train_epoch(run: _Run, shard: np.ndarray, epoch: int) -> float:
+    """One pass over this rank's ``shard`` in batches; the mean training loss (over all
+    ranks under torchrun)."""
+    tcfg, net, opt = run.tcfg, run.net, run.opt
+    loss_sum, seen = 0.0, 0
+    for k in range(run.steps_per_epoch):
+        b_np = shard[k * tcfg.batch_size : (k + 1) * tcfg.batch_size]
+        if b_np.size == 0:
+            break
+        for group in opt.param_groups:
+            group["lr"] = lr_at(run.step, run.steps_per_epoch, tcfg, run.lr, run.schedule)
+        b = torch.from_numpy(b_np).to(run.data.start.device)
+        loss, loss_total = _batch_loss(run, b)
+        opt.zero_grad(set_to_none=True)
+        loss_total.backward()
+        if tcfg.grad_clip > 0:
+            nn.utils.clip_grad_norm_(net.parameters(), tcfg.grad_clip)
+        opt.step()
+        if run.averaged is not run.model:
+            run.averaged.update_parameters(run.model)
+        run.step += 1
+        loss_sum += float(loss.detach()) * b_np.size
+        seen += b_np.size
+        if run.bar is not None:
+            run.bar.update(1)
+            run.bar.set_postfix(epoch=epoch + 1, loss=f"{loss_sum / seen:.5f}")
+    if not run.d.enabled:
+        return loss_sum / max(1, seen)
+    t = torch.tensor([loss_sum, float(seen)], dtype=torch.float64)
+    dist.all_reduce(t)
+    return float(t[0] / max(1.0, float(t[1])))
+
+
+def _batch_loss(run: _Run, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(prediction MSE, the loss to minimise: plus mass_aux times the mass MSE over the
+    windows whose trip mass is known) of the windows ``b``."""
+    sets, inverse, latest, futures, target = run.data.batch(b)
+    if run.mass_scale is None:
+        out = run.net(sets, latest, futures, inverse)
+        loss = nn.functional.mse_loss(out, target)
+        return loss, loss
+    out, mass = run.net(sets, latest, futures, inverse, with_mass=True)
+    loss = nn.functional.mse_loss(out, target)
+    m_true, known = run.data.mass_target(b, *run.mass_scale)
+    aux = ((mass - m_true) ** 2 * known).sum() / known.sum().clamp(min=1)
+    return loss, loss + run.mass_aux * aux
+
+
+def _end_epoch(run: _Run, epoch: int, train_loss: float, val_loss: float, improved: bool,
+               elapsed: float, out_dir: Path) -> None:
+    """Rank 0 after an epoch: progress, log line, ``last.pt`` and, when the validation
+    loss improved, ``model.pt``."""
+    if run.bar is not None:
+        run.bar.set_postfix(epoch=epoch + 1, loss=f"{train_loss:.5f}", val=f"{val_loss:.5f}")
+    log.info("epoch %d train %.6f val %.6f%s", epoch + 1, train_loss, val_loss,
+             " *" if improved else "")
+    summary = _train_summary(run.tcfg, run.history, run.best, elapsed, run.d, run.threads,
+                             "running", run.schedule)
+    ckpt = Checkpoint(run.cfg, _weights(run.averaged), run.norm, run.data_summary, summary)
+    save_checkpoint(ckpt, out_dir / "last.pt")
+    if improved:
+        save_checkpoint(ckpt, out_dir / "model.pt")
+
+
+def _write_final(out_dir: Path, cfg: ModelConfig, summary: dict[str, Any],
+                 data_summary: dict[str, Any]) -> None:
+    """The best checkpoint with the final summary, and ``train_summary.json``."""
+    from models.checkpoint import load_checkpoint
+
+    best_ckpt = load_checkpoint(out_dir / "model.pt")
+    best_ckpt.train_summary = summary
+    save_checkpoint(best_ckpt, out_dir / "model.pt")
+    (out_dir / "train_summary.json").write_text(
+        json.dumps({"model": asdict(cfg), "training": summary, "data": data_summary},
+                   indent=2) + "\n"
+    )
 
 
 def _averaged(model: nn.Module, decay: float) -> nn.Module:
