@@ -33,6 +33,12 @@ SIM_CHANNEL = "npc-sim"
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """The ``sim`` and ``fleet`` subcommands."""
+    _register_sim(sub)
+    _register_fleet(sub)
+
+
+def _register_sim(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     from gateway.service.bus import add_bus_arguments
 
     p = sub.add_parser(
@@ -42,6 +48,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "time on an in-process virtual bus (--fast) or in real time as its own process on "
         "the bus given by the bus options (--realtime).",
     )
+    _add_drive_arguments(p)
+    _add_rig_arguments(p)
+    add_bus_arguments(p)
+    p.set_defaults(func=run_sim)
+
+
+def _add_drive_arguments(p: argparse.ArgumentParser) -> None:
+    """What is driven where: truck, road, distance, mass, speeds, who drives."""
     p.add_argument(
         "--truck",
         default="default",
@@ -71,6 +85,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="who drives: cc = the truck's cruise control at --set-speed; cycle = follow "
         "the target speeds and stops of a .vdri road (VECTO's driver)",
     )
+
+
+def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
+    """How the rig runs: time mode, recording, steps, engine ECU settings, output."""
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--fast", action="store_true", help="simulated time (default)")
     mode.add_argument("--realtime", action="store_true", help="wall-clock time, own process")
@@ -103,9 +121,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     p.add_argument("--no-noise", action="store_true", help="exact sensor values")
     p.add_argument("--json", action="store_true", help="JSON summary as the last line")
-    add_bus_arguments(p)
-    p.set_defaults(func=run_sim)
 
+
+def _register_fleet(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     f = sub.add_parser(
         "fleet",
         help="generate the fleet history (training data) like the paper's data set",
