@@ -194,107 +194,6 @@ def load_road_spec(spec: str, distance_m: float | None) -> Any:
     return load_scenario(spec)
 
 
-def run_sim(args: argparse.Namespace) -> int:
-    from replay.truck.cruise import CruiseController
-    from replay.truck.ecus.nodes import EcuConfig
-    from replay.truck.rig import RigConfig, TruckRig
-    from replay.truck.runners import run_realtime, run_simulated
-    from replay.truck.scenarios import DEMO, index
-
-    if args.list_roads:
-        for e in index():
-            print(
-                f"{e['name']:18s} {e['length_m']:8.0f} m  climb {e['climb_m']:6.1f} m  "
-                f"max {e['max_grade_pct']:4.1f} %  {e['description']}"
-            )
-        print(f"{DEMO:18s} {10000:8.0f} m  built-in hilly demo route")
-        return 0
-    if not 10.0 <= args.eec1_ms <= 20.0:
-        raise ConfigError(f"--eec1-ms must be 10..20, got {args.eec1_ms}")
-    if not 20.0 <= args.set_speed <= 110.0:
-        raise ConfigError(f"--set-speed must be 20..110 km/h, got {args.set_speed}")
-    params = load_truck(args.truck, args.mass)
-    road = load_road_spec(args.road, args.distance)
-    distance = (
-        args.distance
-        if args.distance is not None
-        else (10_000.0 if args.road == "flat" else road.length)
-    )
-    if not distance > 0:
-        raise ConfigError(f"--distance must be > 0, got {distance}")
-    v_set = args.set_speed * KMH
-    v0 = v_set if args.v0 is None else args.v0 * KMH
-    controller: Any = CruiseController(v_set, mass_kg=params.gross_mass_kg)
-    if args.controller == "cycle":
-        if Path(args.road).suffix.lower() != ".vdri":
-            raise ConfigError("--controller cycle needs a .vdri --road")
-        from replay.truck.driver import CycleDriver
-        from replay.truck.vecto import read_vdri
-
-        controller = CycleDriver(params, read_vdri(Path(args.road)))
-        v0 = 0.0 if args.v0 is None else args.v0 * KMH
-    dt = args.dt if args.dt is not None else (0.01 if args.realtime else 0.02)
-    tick = args.tick if args.tick is not None else (0.01 if args.realtime else dt)
-    if not dt <= tick <= 1.0:
-        raise ConfigError(f"--tick must be between the plant step ({dt} s) and 1 s, got {tick}")
-    cfg = RigConfig(
-        dt_s=dt,
-        tsc1_timeout_s=args.tsc1_timeout_ms / 1000.0,
-        tsc1_lockout_after_timeout=args.tsc1_lockout,
-        ecus=EcuConfig(
-            eec1_period_s=args.eec1_ms / 1000.0, seed=args.seed, noise=not args.no_noise
-        ),
-    )
-    rig = TruckRig(params, road, controller, cfg, v0=v0)
-    if v0 > 0 and isinstance(controller, CruiseController):
-        controller.reset(rig.steady_torque_pct())  # rolling start: cruise already holding v0
-    stats = _TopGearStats(rig, params.gearbox.n_gears)
-    meta = {
-        "source": "npc sim",
-        "truck": params.name,
-        "road": getattr(road, "name", args.road),
-        "mass_kg": params.gross_mass_kg,
-        "set_speed_kmh": args.set_speed,
-    }
-    if args.realtime:
-        result, monitor = _run_realtime(args, rig, distance, meta, run_realtime, stats, tick)
-    else:
-        result, monitor = _run_fast(args, rig, distance, meta, run_simulated, stats, tick)
-    out: dict[str, Any] = result.summary()
-    out.update(stats.summary())
-    out.update(
-        {
-            "truck": params.name,
-            "road": getattr(road, "name", args.road),
-            "gross_mass_kg": params.gross_mass_kg,
-            "set_speed_kmh": args.set_speed,
-            "mode": "realtime" if args.realtime else "fast",
-            "tsc1_faults": len(rig.arbiter.faults),
-        }
-    )
-    if monitor is not None:
-        out["frames_on_bus"] = monitor
-    if args.record:
-        out["record"] = str(args.record)
-    print(
-        f"{out['distance_m'] / 1000:.2f} km in {out['duration_s']:.0f} s "
-        f"({out['mean_speed_mps'] * 3.6:.1f} km/h): {out['fuel_l']:.3f} L = "
-        f"{out['fuel_l_per_100km']:.2f} L/100 km; top gear {out['top_gear_share'] * 100:.0f} % "
-        f"at {out['mean_rpm_top_gear']:.0f} rpm; {out['frames_sent']} frames, "
-        f"{out['realtime_factor']:.0f}x real time"
-    )
-    if args.json:
-        print(
-            json.dumps(
-                {
-                    k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                    for k, v in out.items()
-                }
-            )
-        )
-    return 0
-
-
 class _TopGearStats:
     """Engine speed statistics per tick (the top-gear figure of the acceptance)."""
 
@@ -317,6 +216,142 @@ class _TopGearStats:
             "top_gear_share": self.n_top / self.n if self.n else 0.0,
             "mean_rpm_top_gear": self.rpm_top / self.n_top if self.n_top else math.nan,
         }
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    """``npc sim``: check the options, build truck, road, driver and rig, drive (fast or
+    real time), report."""
+    from replay.truck.cruise import CruiseController
+    from replay.truck.rig import TruckRig
+    from replay.truck.runners import run_realtime, run_simulated
+
+    if args.list_roads:
+        _list_roads()
+        return 0
+    if not 10.0 <= args.eec1_ms <= 20.0:
+        raise ConfigError(f"--eec1-ms must be 10..20, got {args.eec1_ms}")
+    if not 20.0 <= args.set_speed <= 110.0:
+        raise ConfigError(f"--set-speed must be 20..110 km/h, got {args.set_speed}")
+    params = load_truck(args.truck, args.mass)
+    road = load_road_spec(args.road, args.distance)
+    distance = (
+        args.distance
+        if args.distance is not None
+        else (10_000.0 if args.road == "flat" else road.length)
+    )
+    if not distance > 0:
+        raise ConfigError(f"--distance must be > 0, got {distance}")
+    controller, v0 = _driver(args, params)
+    cfg, tick = _rig_config(args)
+    rig = TruckRig(params, road, controller, cfg, v0=v0)
+    if v0 > 0 and isinstance(controller, CruiseController):
+        controller.reset(rig.steady_torque_pct())  # rolling start: cruise already holding v0
+    stats = _TopGearStats(rig, params.gearbox.n_gears)
+    meta = {
+        "source": "npc sim",
+        "truck": params.name,
+        "road": getattr(road, "name", args.road),
+        "mass_kg": params.gross_mass_kg,
+        "set_speed_kmh": args.set_speed,
+    }
+    if args.realtime:
+        result, monitor = _run_realtime(args, rig, distance, meta, run_realtime, stats, tick)
+    else:
+        result, monitor = _run_fast(args, rig, distance, meta, run_simulated, stats, tick)
+    _report_sim(args, _sim_summary(args, params, road, rig, result, stats, monitor))
+    return 0
+
+
+def _list_roads() -> None:
+    """``npc sim --list-roads``: the scenarios and the built-in demo route."""
+    from replay.truck.scenarios import DEMO, index
+
+    for e in index():
+        print(
+            f"{e['name']:18s} {e['length_m']:8.0f} m  climb {e['climb_m']:6.1f} m  "
+            f"max {e['max_grade_pct']:4.1f} %  {e['description']}"
+        )
+    print(f"{DEMO:18s} {10000:8.0f} m  built-in hilly demo route")
+
+
+def _driver(args: argparse.Namespace, params: Any) -> tuple[Any, float]:
+    """(who drives, initial speed [m/s]): the cruise control at --set-speed, or VECTO's
+    cycle driver on a .vdri road (from standstill unless --v0)."""
+    from replay.truck.cruise import CruiseController
+
+    v_set = args.set_speed * KMH
+    if args.controller != "cycle":
+        v0 = v_set if args.v0 is None else args.v0 * KMH
+        return CruiseController(v_set, mass_kg=params.gross_mass_kg), v0
+    if Path(args.road).suffix.lower() != ".vdri":
+        raise ConfigError("--controller cycle needs a .vdri --road")
+    from replay.truck.driver import CycleDriver
+    from replay.truck.vecto import read_vdri
+
+    v0 = 0.0 if args.v0 is None else args.v0 * KMH
+    return CycleDriver(params, read_vdri(Path(args.road))), v0
+
+
+def _rig_config(args: argparse.Namespace) -> tuple[Any, float]:
+    """(the rig's configuration, the bus tick [s]) from the options."""
+    from replay.truck.ecus.nodes import EcuConfig
+    from replay.truck.rig import RigConfig
+
+    dt = args.dt if args.dt is not None else (0.01 if args.realtime else 0.02)
+    tick = args.tick if args.tick is not None else (0.01 if args.realtime else dt)
+    if not dt <= tick <= 1.0:
+        raise ConfigError(f"--tick must be between the plant step ({dt} s) and 1 s, got {tick}")
+    cfg = RigConfig(
+        dt_s=dt,
+        tsc1_timeout_s=args.tsc1_timeout_ms / 1000.0,
+        tsc1_lockout_after_timeout=args.tsc1_lockout,
+        ecus=EcuConfig(
+            eec1_period_s=args.eec1_ms / 1000.0, seed=args.seed, noise=not args.no_noise
+        ),
+    )
+    return cfg, tick
+
+
+def _sim_summary(args: argparse.Namespace, params: Any, road: Any, rig: Any, result: Any,
+                 stats: _TopGearStats, monitor: int | None) -> dict[str, Any]:
+    """The drive's figures: the runner's summary, top gear, what ran and the bus count."""
+    out: dict[str, Any] = result.summary()
+    out.update(stats.summary())
+    out.update(
+        {
+            "truck": params.name,
+            "road": getattr(road, "name", args.road),
+            "gross_mass_kg": params.gross_mass_kg,
+            "set_speed_kmh": args.set_speed,
+            "mode": "realtime" if args.realtime else "fast",
+            "tsc1_faults": len(rig.arbiter.faults),
+        }
+    )
+    if monitor is not None:
+        out["frames_on_bus"] = monitor
+    if args.record:
+        out["record"] = str(args.record)
+    return out
+
+
+def _report_sim(args: argparse.Namespace, out: dict[str, Any]) -> None:
+    """One line for people, and with --json the summary (non-finite as null)."""
+    print(
+        f"{out['distance_m'] / 1000:.2f} km in {out['duration_s']:.0f} s "
+        f"({out['mean_speed_mps'] * 3.6:.1f} km/h): {out['fuel_l']:.3f} L = "
+        f"{out['fuel_l_per_100km']:.2f} L/100 km; top gear {out['top_gear_share'] * 100:.0f} % "
+        f"at {out['mean_rpm_top_gear']:.0f} rpm; {out['frames_sent']} frames, "
+        f"{out['realtime_factor']:.0f}x real time"
+    )
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                    for k, v in out.items()
+                }
+            )
+        )
 
 
 def _open_sink(path: Path | None, meta: dict[str, Any], live: bool) -> Any:
