@@ -15,14 +15,19 @@ steps completed meanwhile.
 from __future__ import annotations
 
 import argparse
+import sys
 import threading
 import time
 import uuid
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 
+from gateway.j1939.tsc1 import Tsc1Counter, checksum_status, encode_tsc1
+from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
+from gateway.service.bus import open_bus
 from gateway.service.runtime import PERIOD_S, RT_PRIORITY, SWITCH_INTERVAL_S, Tsc1Sender
 
 
@@ -108,45 +113,40 @@ def _process_load(candidates: int, model: str | None) -> tuple[Any, str, Any]:
     return step, f"{name} in a planner process", proc
 
 
-def run(args: argparse.Namespace) -> dict[str, float | int | str]:
-    import sys
+class _BusProbe:
+    """The bench's bus: the frames and callbacks of the sender under test, the times it
+    sent at, and a receiver node checking every frame's counter and checksum."""
 
-    import can
+    def __init__(self) -> None:
+        channel = f"npc-bench-tsc1-{uuid.uuid4().hex[:8]}"
+        self.tx_bus = open_bus("virtual", channel)
+        self.rx_bus = open_bus("virtual", channel)
+        self.counter = Tsc1Counter()
+        self.sends: list[float] = []
+        self.late: list[float] = []
+        self.stop = threading.Event()
+        self.faults = {"frames": 0, "checksum": 0, "counter": 0}
 
-    from gateway.j1939.tsc1 import Tsc1Counter, checksum_status, encode_tsc1
-    from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
-    from gateway.service.bus import open_bus
-
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-    channel = f"npc-bench-tsc1-{uuid.uuid4().hex[:8]}"
-    tx_bus = open_bus("virtual", channel)
-    rx_bus = open_bus("virtual", channel)
-    counter = Tsc1Counter()
-    sends: list[float] = []
-    late: list[float] = []
-    stop = threading.Event()
-    steps = 0
-    load_name = "none"
-
-    def next_frame(deadline: float) -> tuple[int, bytes]:
+    def next_frame(self, deadline: float) -> tuple[int, bytes]:
         torque = 30.0 + 5.0 * np.sin(deadline)
         return encode_tsc1(Tsc1Command(OverrideMode.TORQUE_CONTROL, torque_pct=torque),
-                           counter.next(), 0x27)
+                           self.counter.next(), 0x27)
 
-    def send(frame: tuple[int, bytes], t: float) -> bool:
-        tx_bus.send(can.Message(arbitration_id=frame[0], data=frame[1], is_extended_id=True))
+    def send(self, frame: tuple[int, bytes], t: float) -> bool:
+        self.tx_bus.send(can.Message(arbitration_id=frame[0], data=frame[1],
+                                     is_extended_id=True))
         return True
 
-    def on_slot(deadline: float, t_sent: float) -> None:
-        sends.append(t_sent)
-        late.append(t_sent - deadline)
+    def on_slot(self, deadline: float, t_sent: float) -> None:
+        self.sends.append(t_sent)
+        self.late.append(t_sent - deadline)
 
-    faults = {"frames": 0, "checksum": 0, "counter": 0}
-
-    def receive() -> None:
+    def receive(self) -> None:
+        """The receiver node's loop (a thread) until ``stop``."""
+        faults = self.faults
         last = None
-        while not stop.is_set():
-            m = rx_bus.recv(0.05)
+        while not self.stop.is_set():
+            m = self.rx_bus.recv(0.05)
             if m is None:
                 continue
             faults["frames"] += 1
@@ -157,42 +157,74 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
                 faults["counter"] += 1
             last = c
 
-    def load(step: Any) -> None:
-        nonlocal steps
-        while not stop.is_set():
-            step()
-            steps += 1
+    def close(self) -> None:
+        self.tx_bus.shutdown()
+        self.rx_bus.shutdown()
 
-    threads = [threading.Thread(target=receive, daemon=True)]
-    proc = None
-    if not args.no_load:
+
+class _Load:
+    """Planning steps back to back in a thread (until ``stop``), counted; the step runs
+    in a planner process (as ``npc run``) or, with --in-thread, in this process."""
+
+    def __init__(self, args: argparse.Namespace, stop: threading.Event) -> None:
+        self.stop = stop
+        self.steps = 0
+        self.name = "none"
+        self.proc: Any = None
+        self.thread: threading.Thread | None = None
+        if args.no_load:
+            return
         if args.in_thread:
-            step, load_name = _planner_load(args.candidates, args.model)
-            load_name += " in a thread"
+            step, self.name = _planner_load(args.candidates, args.model)
+            self.name += " in a thread"
         else:
-            step, load_name, proc = _process_load(args.candidates, args.model)
+            step, self.name, self.proc = _process_load(args.candidates, args.model)
         step()  # warm-up outside the measurement
-        threads.append(threading.Thread(target=load, args=(step,), daemon=True))
+        self.thread = threading.Thread(target=self._loop, args=(step,), daemon=True)
+
+    def _loop(self, step: Any) -> None:
+        while not self.stop.is_set():
+            step()
+            self.steps += 1
+
+
+def run(args: argparse.Namespace) -> dict[str, float | int | str]:
+    """Send for ``--seconds`` with the planner load running, then the figures."""
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    probe = _BusProbe()
+    load = _Load(args, probe.stop)
+    threads = [threading.Thread(target=probe.receive, daemon=True)]
+    if load.thread is not None:
+        threads.append(load.thread)
     for th in threads:
         th.start()
-    sender = Tsc1Sender(next_frame, send, time.monotonic, on_slot=on_slot,
+    sender = Tsc1Sender(probe.next_frame, probe.send, time.monotonic, on_slot=probe.on_slot,
                         rt_priority=None if args.no_rt else RT_PRIORITY)
     sender.start()
     time.sleep(args.seconds)
     sender.stop()
     time.sleep(0.1)
-    stop.set()
+    probe.stop.set()
     for th in threads:
         th.join(30.0)
-    if proc is not None:
-        proc.close()
-    tx_bus.shutdown()
-    rx_bus.shutdown()
-    t = np.asarray(sends)
+    if load.proc is not None:
+        load.proc.close()
+    probe.close()
+    out = _figures(probe, sender, load, args.seconds)
+    print(f"TSC1 sender: {out['frames']} frames, period {out['period_mean_ms']:.4f} ms, "
+          f"p99 error {out['period_p99_err_ms']:.3f} ms (max {out['period_max_err_ms']:.3f}), "
+          f"{out['missed_slots']} missed; planner ran {load.steps} steps ({load.name})")
+    return out
+
+
+def _figures(probe: _BusProbe, sender: Tsc1Sender, load: _Load, seconds: float
+             ) -> dict[str, float | int | str]:
+    """Period error, lateness, missed slots, receiver faults and planner steps."""
+    t = np.asarray(probe.sends)
     periods = np.diff(t) if t.size > 1 else np.zeros(1)
     err = np.abs(periods - PERIOD_S)
-    lat = np.asarray(late) if late else np.zeros(1)
-    out: dict[str, float | int | str] = {
+    lat = np.asarray(probe.late) if probe.late else np.zeros(1)
+    return {
         "frames": int(t.size),
         "period_mean_ms": float(periods.mean() * 1e3),
         "period_p50_err_ms": float(np.percentile(err, 50) * 1e3),
@@ -200,15 +232,11 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         "period_max_err_ms": float(err.max() * 1e3),
         "late_p99_ms": float(np.percentile(lat, 99) * 1e3),
         "missed_slots": int(sender.stats.missed),
-        "rx_frames": faults["frames"],
-        "rx_checksum_faults": faults["checksum"],
-        "rx_counter_faults": faults["counter"],
-        "planner_steps": steps,
-        "planner_steps_per_s": steps / args.seconds,
-        "planner_load": load_name,
+        "rx_frames": probe.faults["frames"],
+        "rx_checksum_faults": probe.faults["checksum"],
+        "rx_counter_faults": probe.faults["counter"],
+        "planner_steps": load.steps,
+        "planner_steps_per_s": load.steps / seconds,
+        "planner_load": load.name,
         "sender_realtime": int(sender.realtime),
     }
-    print(f"TSC1 sender: {out['frames']} frames, period {out['period_mean_ms']:.4f} ms, "
-          f"p99 error {out['period_p99_err_ms']:.3f} ms (max {out['period_max_err_ms']:.3f}), "
-          f"{out['missed_slots']} missed; planner ran {steps} steps ({load_name})")
-    return out
