@@ -15,8 +15,9 @@ A series dict maps ``"<msg>_t"`` to sample times and ``"<msg>_<signal>"`` to val
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -238,6 +239,111 @@ def _opt(x: float) -> float | None:
     return None if x != x else x
 
 
+# one message's frames: (sample times, 29-bit identifier, sample index -> payload); an
+# identifier < 0 marks prebuilt frames (index -> Frame)
+_Stream = tuple[F64, int, Callable[[int], Any]]
+
+
+def _eec1_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
+    def build(i: int) -> bytes:
+        return pk.eec1.pack(
+            (
+                s["eec1_torque_mode"][i],
+                s[TORQUE_KEY][i] - np.floor(s[TORQUE_KEY][i]),
+                s["eec1_demand_torque_pct"][i],
+                np.floor(s[TORQUE_KEY][i]),
+                s["eec1_engine_speed_rpm"][i],
+                s["eec1_controlling_sa"][i],
+            )
+        )
+
+    return s["eec1_t"], build_id(3, pgns.EEC1, ENGINE_SA), build
+
+
+def _eec2_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
+    def build(i: int) -> bytes:
+        return pk.eec2.pack((s["eec2_accel_pedal_pct"][i], s["eec2_engine_load_pct"][i]))
+
+    return s["eec2_t"], build_id(3, pgns.EEC2, ENGINE_SA), build
+
+
+def _lfe1_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
+    def build(i: int) -> bytes:
+        return pk.lfe1.pack((s["lfe1_fuel_rate_lph"][i],))
+
+    return s["lfe1_t"], build_id(6, pgns.LFE1, ENGINE_SA), build
+
+
+def _ccvs1_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
+    kmh = KMH_PER_MPS
+
+    def build(i: int) -> bytes:
+        return pk.ccvs1.pack(
+            (
+                s["ccvs1_wheel_speed_mps"][i] * kmh,
+                s["ccvs1_cruise_active"][i],
+                _opt(s["ccvs1_cruise_set_speed_mps"][i] * kmh),
+            )
+        )
+
+    return s["ccvs1_t"], build_id(6, pgns.CCVS1, ENGINE_SA), build
+
+
+def _ccvs1cab_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
+    def build(i: int) -> bytes:
+        return pk.ccvs1cab.pack((s["ccvs1cab_brake_switch"][i], s["ccvs1cab_clutch_switch"][i]))
+
+    return s["ccvs1cab_t"], build_id(6, pgns.CCVS1, CAB_SA), build
+
+
+def _etc2_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
+    def build(i: int) -> bytes:
+        return pk.etc2.pack(
+            (s["etc2_selected_gear"][i], _opt(s["etc2_gear_ratio"][i]), s["etc2_current_gear"][i])
+        )
+
+    return s["etc2_t"], build_id(6, pgns.ETC2, TRANSMISSION_SA), build
+
+
+def _vds_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
+    def build(i: int) -> bytes:
+        return pk.vds.pack((s["vds_altitude_m"][i], s["vds_pitch_deg"][i]))
+
+    return s["vds_t"], build_id(6, pgns.VDS, NAV_SA), build
+
+
+def _vdhr_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
+    def build(i: int) -> bytes:
+        return pk.vdhr.pack((s["vdhr_total_distance_m"][i],))
+
+    return s["vdhr_t"], build_id(6, pgns.VDHR, ENGINE_SA), build
+
+
+# in this order (it breaks ties between equal times, as the rig's send order does)
+_MESSAGE_STREAMS = (
+    _eec1_stream,
+    _eec2_stream,
+    _lfe1_stream,
+    _ccvs1_stream,
+    _ccvs1cab_stream,
+    _etc2_stream,
+    _vds_stream,
+    _vdhr_stream,
+)
+
+
+def _claim_and_ec1_stream(series: Mapping[str, F64], ec1: bytes, period_s: float) -> _Stream:
+    """The nodes' address claims at the start and EC1 by BAM every ``period_s``."""
+    t0 = float(series["eec1_t"][0]) - CLAIM_WAIT_S
+    t_last = float(series["eec1_t"][-1])
+    extra = claim_frames(t0)
+    tb = t0 + CLAIM_WAIT_S + 0.5
+    while tb <= t_last:
+        extra.extend(bam_frames(tb, pgns.EC1, ec1, ENGINE_SA))
+        tb += period_s
+    return np.array([f.t for f in extra]), -1, extra.__getitem__
+
+
 def frames_from_series(
     series: Mapping[str, F64],
     t_from: float = -np.inf,
@@ -249,81 +355,9 @@ def frames_from_series(
     with ``ec1`` (see ``replay.truck.ecus.nodes.ec1_payload``) also the nodes' address claims at the
     start and EC1 by BAM every ``ec1_period_s``, as the rig sends them."""
     pk = _Packers()
-    kmh = KMH_PER_MPS
-    streams: list[tuple[F64, int, object]] = []
-
-    def add(name: str, aid: int, build: object) -> None:
-        tt = series[f"{name}_t"]
-        streams.append((tt, aid, build))
-
-    s = series
-    add(
-        "eec1",
-        build_id(3, pgns.EEC1, ENGINE_SA),
-        lambda i: pk.eec1.pack(
-            (
-                s["eec1_torque_mode"][i],
-                s[TORQUE_KEY][i] - np.floor(s[TORQUE_KEY][i]),
-                s["eec1_demand_torque_pct"][i],
-                np.floor(s[TORQUE_KEY][i]),
-                s["eec1_engine_speed_rpm"][i],
-                s["eec1_controlling_sa"][i],
-            )
-        ),
-    )
-    add(
-        "eec2",
-        build_id(3, pgns.EEC2, ENGINE_SA),
-        lambda i: pk.eec2.pack((s["eec2_accel_pedal_pct"][i], s["eec2_engine_load_pct"][i])),
-    )
-    add(
-        "lfe1",
-        build_id(6, pgns.LFE1, ENGINE_SA),
-        lambda i: pk.lfe1.pack((s["lfe1_fuel_rate_lph"][i],)),
-    )
-    add(
-        "ccvs1",
-        build_id(6, pgns.CCVS1, ENGINE_SA),
-        lambda i: pk.ccvs1.pack(
-            (
-                s["ccvs1_wheel_speed_mps"][i] * kmh,
-                s["ccvs1_cruise_active"][i],
-                _opt(s["ccvs1_cruise_set_speed_mps"][i] * kmh),
-            )
-        ),
-    )
-    add(
-        "ccvs1cab",
-        build_id(6, pgns.CCVS1, CAB_SA),
-        lambda i: pk.ccvs1cab.pack((s["ccvs1cab_brake_switch"][i], s["ccvs1cab_clutch_switch"][i])),
-    )
-    add(
-        "etc2",
-        build_id(6, pgns.ETC2, TRANSMISSION_SA),
-        lambda i: pk.etc2.pack(
-            (s["etc2_selected_gear"][i], _opt(s["etc2_gear_ratio"][i]), s["etc2_current_gear"][i])
-        ),
-    )
-    add(
-        "vds",
-        build_id(6, pgns.VDS, NAV_SA),
-        lambda i: pk.vds.pack((s["vds_altitude_m"][i], s["vds_pitch_deg"][i])),
-    )
-    add(
-        "vdhr",
-        build_id(6, pgns.VDHR, ENGINE_SA),
-        lambda i: pk.vdhr.pack((s["vdhr_total_distance_m"][i],)),
-    )
+    streams = [make(series, pk) for make in _MESSAGE_STREAMS]
     if ec1 is not None:
-        t0 = float(series["eec1_t"][0]) - CLAIM_WAIT_S
-        t_last = float(series["eec1_t"][-1])
-        extra = claim_frames(t0)
-        tb = t0 + CLAIM_WAIT_S + 0.5
-        while tb <= t_last:
-            extra.extend(bam_frames(tb, pgns.EC1, ec1, ENGINE_SA))
-            tb += ec1_period_s
-        ext = np.array([f.t for f in extra])
-        streams.append((ext, -1, lambda i: extra[i]))
+        streams.append(_claim_and_ec1_stream(series, ec1, ec1_period_s))
     # merge the streams in time order
     all_t = np.concatenate([tt for tt, _, _ in streams])
     which = np.concatenate([np.full(tt.size, k) for k, (tt, _, _) in enumerate(streams)])
@@ -333,6 +367,6 @@ def frames_from_series(
     for j in sel.tolist():
         _, aid, build = streams[which[j]]
         if aid < 0:  # prebuilt frames (claims, BAM)
-            yield build(int(index[j]))  # type: ignore[operator]
+            yield build(int(index[j]))
         else:
-            yield Frame(float(all_t[j]), aid, build(int(index[j])))  # type: ignore[operator]
+            yield Frame(float(all_t[j]), aid, build(int(index[j])))
