@@ -107,9 +107,27 @@ def paper_fleet(seed: int = 0, split: int = 1) -> FleetSpec:
     """
     if split < 1:
         raise ConfigError(f"fleet split must be >= 1, got {split}")
-    rng = random.Random(seed)
+    routes = _paper_routes(seed)
+    driver_seeds = tuple(seed * 1000 + 500 + k for k in range(8))
+    trips = _paper_trips(routes, seed, split, len(driver_seeds))
+    spec = FleetSpec(
+        "paper" if split == 1 else f"paper-x{split}",
+        seed,
+        tuple(seed * 10 + k for k in range(4)),
+        3.0,
+        routes,
+        trips,
+        driver_seeds,
+    )
+    if spec.total_distance_m <= 20_000 * 1000.0:  # pragma: no cover - guards the constants
+        raise ConfigError("paper fleet must exceed 20,000 km")
+    return spec
+
+
+def _paper_routes(seed: int) -> tuple[RouteSpec, ...]:
+    """The paper fleet's four routes (terrain sections, lengths, seeds)."""
     km = 1000.0
-    routes = (
+    return (
         RouteSpec(
             "route_a",
             850 * km,
@@ -149,7 +167,12 @@ def paper_fleet(seed: int = 0, split: int = 1) -> FleetSpec:
             "mostly plain with one mountain pass",
         ),
     )
-    driver_seeds = tuple(seed * 1000 + 500 + k for k in range(8))
+
+
+def _paper_trips(routes: tuple[RouteSpec, ...], seed: int, split: int, n_drivers: int
+                 ) -> tuple[TripSpec, ...]:
+    """26 ``split`` trips round the routes: truck, direction, leg, load and driver each."""
+    rng = random.Random(seed)
     trips = []
     for k in range(26 * split):
         route = routes[k % 4]
@@ -162,24 +185,13 @@ def paper_fleet(seed: int = 0, split: int = 1) -> FleetSpec:
                 route=route.name,
                 reverse=(k // 4) % 2 == 1,
                 gross_mass_kg=round(mass, -1),
-                driver_id=rng.randrange(len(driver_seeds)),
+                driver_id=rng.randrange(n_drivers),
                 seed=seed * 10_000 + 7_000 + k,
                 distance_m=leg_m,
                 start_m=(k // 8) % split * leg_m,
             )
         )
-    spec = FleetSpec(
-        "paper" if split == 1 else f"paper-x{split}",
-        seed,
-        tuple(seed * 10 + k for k in range(4)),
-        3.0,
-        routes,
-        tuple(trips),
-        driver_seeds,
-    )
-    if spec.total_distance_m <= 20_000 * km:  # pragma: no cover - guards the constants
-        raise ConfigError("paper fleet must exceed 20,000 km")
-    return spec
+    return tuple(trips)
 
 
 def tiny_fleet(seed: int = 0) -> FleetSpec:
