@@ -28,7 +28,7 @@ import logging
 import math
 import random
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -281,7 +281,7 @@ def run_trip(
 ) -> dict[str, Any]:
     """Simulate one trip and write its outputs; returns its manifest entry."""
     from replay.truck.driver import Driver, DriverProfile
-    from replay.truck.ecus.nodes import EcuConfig, ec1_payload
+    from replay.truck.ecus.nodes import EcuConfig
     from replay.truck.signals import TraceArrays, decoded_series
     from replay.truck.simulate import simulate
 
@@ -301,19 +301,38 @@ def run_trip(
     series = decoded_series(
         TraceArrays.from_mapping(trace.arrays), params.gearbox.ratios, ecu_cfg, seed=trip.seed
     )
-    a = trace.arrays
+    name = f"trip_{trip.trip_id:02d}"
+    files = _write_trip_files(spec, out_dir, name, series, trace.arrays, road, params, mcap,
+                              excerpt_s)
+    entry = _manifest_entry(trip, name, params, road, profile, trace.summary(), spec.dt_s)
+    entry["files"] = files
+    entry["wall_s"] = time.perf_counter() - wall0
+    return entry
+
+
+def _truth(a: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The plant's own values on a TRUTH_STEP_S grid (what the trip really did)."""
     truth_t = np.arange(0.0, float(a["t"][-1]) + 1e-9, TRUTH_STEP_S)
     truth = {
         f"truth_{k}": np.interp(truth_t, a["t"], a[k])
         for k in ("s", "v", "fuel_l", "altitude_m", "slope_rad", "gear")
     }
     truth["truth_t"] = truth_t
-    name = f"trip_{trip.trip_id:02d}"
+    return truth
+
+
+def _write_trip_files(spec: FleetSpec, out_dir: Path, name: str, series: dict[str, Any],
+                      arrays: Mapping[str, np.ndarray], road: Any, params: Any, mcap: str,
+                      excerpt_s: float) -> dict[str, Any]:
+    """NAME.npz (series, truth, road) and, unless ``mcap`` is "none", NAME.mcap (the
+    frames up to ``excerpt_s`` or all); the manifest's ``files`` entry."""
+    from replay.truck.ecus.nodes import ec1_payload
+
     npz = out_dir / f"{name}.npz"
     np.savez_compressed(
         npz,
         **series,
-        **truth,
+        **_truth(arrays),
         road_s=road.s,
         road_altitude=road.altitude,
         road_grade=road.grade,
@@ -329,7 +348,12 @@ def run_trip(
         files["mcap"] = mcap_path.name
         files["mcap_frames"] = frames
         files["mcap_until_s"] = None if math.isinf(t_to) else t_to
-    summ = trace.summary()
+    return files
+
+
+def _manifest_entry(trip: TripSpec, name: str, params: Any, road: Any, profile: Any,
+                    summ: dict[str, Any], dt_s: float) -> dict[str, Any]:
+    """What the manifest says of one trip: truck, load, route, driver, figures."""
     return {
         "trip_id": trip.trip_id,
         "name": name,
@@ -356,9 +380,7 @@ def run_trip(
         "fuel_l": summ["fuel_l"],
         "fuel_l_per_100km": summ["fuel_l_per_100km"],
         "mean_speed_mps": summ["mean_speed_mps"],
-        "dt_s": spec.dt_s,
-        "files": files,
-        "wall_s": time.perf_counter() - wall0,
+        "dt_s": dt_s,
     }
 
 
