@@ -313,145 +313,193 @@ STEP = st.tuples(st.sampled_from(EVENTS), st.floats(-150.0, 150.0),
                  st.integers(0, len(SPEEDS) - 1))
 
 
+class _World:
+    """What a random stream drives: the driver's pedals and switches, the ECUs' frames
+    (with dropouts and late frames), foreign controllers, the planner's outcomes and the
+    commands the controller hands the supervisor."""
+
+    def __init__(self, sup: Supervisor) -> None:
+        self.sup = sup
+        self.last_eec1 = self.last_ccvs1 = -math.inf
+        self.plan_ok, self.plan_t = True, 0.0
+        self.brake: int | None = 0
+        self.pedal, self.cruise, self.ctrl, self.v = 0.0, 1, OWN, 22.0
+        self.mode, self.cmd_kind = OverrideMode.TORQUE_CONTROL, "ok"
+        self.eec1_drop = self.ccvs1_drop = 0
+
+    def apply(self, ev: str, tq: float, vi: int, t: float) -> None:
+        """One event of the stream at ``t``."""
+        if ev == "brake_toggle":
+            self.brake = 1 if self.brake != 1 else 0
+        elif ev == "brake_na":
+            self.brake = None
+        elif ev in ("pedal_hard", "pedal_soft", "pedal_off"):
+            self.pedal = {"pedal_hard": 50.0, "pedal_soft": 8.0, "pedal_off": 0.0}[ev]
+        elif ev == "cruise_toggle":
+            self.cruise = 1 - self.cruise
+        elif ev == "foreign_toggle":
+            self.ctrl = 0x11 if self.ctrl == OWN else OWN
+        elif ev == "eec1_burst":
+            self.eec1_drop = 5 + int(abs(tq)) % 20
+        elif ev == "ccvs1_burst":
+            self.ccvs1_drop = 5 + int(abs(tq)) % 40
+        elif ev == "plan_error":
+            self.sup.on_plan_error(t, "boom")
+            self.plan_ok = False
+        elif ev == "plan_nan":
+            self.sup.on_plan(t, make_plan(t, nan=True))
+            self.plan_ok = False
+        elif ev == "plan_good":
+            self.sup.on_plan(t, make_plan(t))
+            self.plan_ok, self.plan_t = True, t
+        elif ev in ("cmd_nan", "cmd_none", "cmd_release"):
+            self.cmd_kind = ev
+        elif ev.startswith("mode_"):
+            self.cmd_kind = "ok"
+            self.mode = {"mode_speed": OverrideMode.SPEED_CONTROL,
+                         "mode_limit": OverrideMode.SPEED_TORQUE_LIMIT,
+                         "mode_torque": OverrideMode.TORQUE_CONTROL}[ev]
+        elif ev == "speed_change":
+            self.v = SPEEDS[vi]
+
+    def broadcast(self, vs: VehicleState, k: int, t: float, ev: str) -> None:
+        """Step ``k``'s frames into ``vs``: EEC1 every step (unless dropped or late),
+        CCVS1 every 10th (unless dropped), the pedal always."""
+        if self.eec1_drop > 0:
+            self.eec1_drop -= 1
+        else:
+            self.last_eec1 = t
+            late = ev == "eec1_late"
+            vs.engine_speed_rpm = Value(1150.0, t - 0.2 if late else t)
+            vs.actual_torque_pct = Value(35.0, t)
+            vs.drivers_demand_torque_pct = Value(60.0 if self.pedal else 30.0, t)
+            vs.controlling_sa = Value(self.ctrl, t)
+            if late:
+                self.last_eec1 = t - 0.2
+        if k % 10 == 0:
+            if self.ccvs1_drop > 0:
+                self.ccvs1_drop -= 10
+            else:
+                self.last_ccvs1 = t
+                vs.wheel_speed_mps = Value(self.v, t)
+                vs.brake_switch = Value(self.brake, t)
+                vs.clutch_switch = Value(0, t)
+                vs.cruise_active = Value(self.cruise, t)
+        vs.accel_pedal_pct = Value(self.pedal, t)
+
+    def command(self, tq: float) -> Tsc1Command | None:
+        """The controller's command of this step (NaN, none, release or in the mode)."""
+        torque = math.nan if self.cmd_kind == "cmd_nan" else tq
+        if self.cmd_kind == "cmd_none":
+            return None
+        if self.cmd_kind == "cmd_release":
+            return Tsc1Command.release()
+        mode = self.mode
+        return Tsc1Command(
+            mode, speed_rpm=None if mode is OverrideMode.TORQUE_CONTROL else 1100 + 5 * tq,
+            torque_pct=None if mode is OverrideMode.SPEED_CONTROL else torque)
+
+
+def _disengage_condition(w: _World, vs: VehicleState, command: Tsc1Command | None, t: float,
+                         cfg: SupervisorConfig) -> bool:
+    """An independent oracle of the disengage conditions."""
+    vv = vs.wheel_speed_mps.value
+    ours = command.torque_pct if command is not None else None
+    dd = vs.drivers_demand_torque_pct.value
+    pedal = w.pedal
+    return (
+        vs.brake_switch.value != 0
+        or vs.cruise_active.value != 1
+        or (pedal > 5.0 and (pedal > 30.0 or ours is None or dd is None
+                             or not math.isfinite(ours) or dd > ours + 5.0))
+        or t - w.last_eec1 > cfg.eec1_stale_s
+        or t - w.last_ccvs1 > cfg.ccvs1_stale_s
+        or vs.controlling_sa.value not in (OWN, 0x00, 0xFE, 0xFF, None)
+        or not w.plan_ok or t - w.plan_t > cfg.plan_timeout_s
+        or command is None or command.mode is OverrideMode.NO_OVERRIDE
+        or not w.sup._cmd_finite(command)
+        or vv is None or not (19.0 <= vv <= 25.0)
+    )
+
+
+class _Properties:
+    """The three properties, checked on every frame the supervisor lets out:
+    1. no emitted TSC1 ever violates a limit; 2. every disengage condition ends the
+    override within 100 ms; 3. control never just goes silent (mode 00 frames first,
+    at most ``release_frames`` of them)."""
+
+    def __init__(self, limits: Limits, release_frames: int) -> None:
+        self.limits = limits
+        self.release_frames = release_frames
+        self.ref_t = self.ref_s = self.prev_ctrl_t = None
+        self.last_fields: tuple = (None, None)
+        self.prev_out: Tsc1Command | None = None
+        self.cond_since: float | None = None
+        self.released_in_row = self.n_ctrl = 0
+
+    def check(self, k: int, t: float, vs: VehicleState, out: Tsc1Command | None,
+              engaged_before: bool, cond: bool, sup: Supervisor) -> None:
+        self.cond_since = (self.cond_since if self.cond_since is not None else t) if cond else None
+        if out is not None and out.mode is not OverrideMode.NO_OVERRIDE:
+            self._check_control(k, t, vs, out, engaged_before, sup)
+        else:
+            self._check_release(k, out)
+        self.prev_out = out
+
+    def _check_control(self, k: int, t: float, vs: VehicleState, out: Tsc1Command,
+                       engaged_before: bool, sup: Supervisor) -> None:
+        self.n_ctrl += 1
+        # 1. rates apply between frames carrying the value; a value that (re)appears
+        # (engage, mode change) ramps from the engine's actual value
+        had = (None, None) if not engaged_before else self.last_fields
+        if had[0] is None:
+            self.ref_t = self.limits.clamp_torque(vs.actual_torque_pct.value)
+        if had[1] is None:
+            self.ref_s = self.limits.clamp_speed(vs.engine_speed_rpm.value)
+        dt = 0.0 if not engaged_before else t - self.prev_ctrl_t
+        assert self.limits.violations(out, self.ref_t, self.ref_s, dt) == [], (k, out)
+        if out.torque_pct is not None:
+            self.ref_t = out.torque_pct
+        if out.speed_rpm is not None:
+            self.ref_s = out.speed_rpm
+        self.prev_ctrl_t = t
+        self.last_fields = (out.torque_pct, out.speed_rpm)
+        # 2.
+        assert self.cond_since is None or t - self.cond_since < 0.1, (k, sup.last_reasons)
+        self.released_in_row = 0
+
+    def _check_release(self, k: int, out: Tsc1Command | None) -> None:
+        # 3.
+        if self.prev_out is not None and self.prev_out.mode is not OverrideMode.NO_OVERRIDE:
+            assert out == Tsc1Command.release(), k
+        if out is not None:
+            self.released_in_row += 1
+            assert self.released_in_row <= self.release_frames
+        else:
+            self.released_in_row = 0
+
+
 @settings(max_examples=200, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(STEP, min_size=30, max_size=400), st.integers(1, 3))
 def test_random_streams_never_violate_limits_and_always_release(steps, release_frames):
     cfg = SupervisorConfig(reengage_after_s=0.05, own_sa=OWN, release_frames=release_frames)
     lim = LimitConfig()
-    limits = Limits(lim)
     sup = Supervisor(cfg, lim)
     vs = VehicleState()
     sup.on_plan(0.0, make_plan(0.0))
-    last_eec1 = last_ccvs1 = -math.inf
-    plan_ok, plan_t = True, 0.0
-    brake, pedal, cruise, ctrl, v = 0, 0.0, 1, OWN, 22.0
-    mode, cmd_kind = OverrideMode.TORQUE_CONTROL, "ok"
-    eec1_drop = ccvs1_drop = 0
-    ref_t = ref_s = prev_ctrl_t = None
-    last_fields: tuple = (None, None)
-    prev_out: Tsc1Command | None = None
-    cond_since: float | None = None
-    released_in_row = n_ctrl = 0
+    world = _World(sup)
+    props = _Properties(Limits(lim), release_frames)
     for k, (ev, tq, vi) in enumerate(steps):
         t = k * DT
-        if ev == "brake_toggle":
-            brake = 1 if brake != 1 else 0
-        elif ev == "brake_na":
-            brake = None
-        elif ev in ("pedal_hard", "pedal_soft", "pedal_off"):
-            pedal = {"pedal_hard": 50.0, "pedal_soft": 8.0, "pedal_off": 0.0}[ev]
-        elif ev == "cruise_toggle":
-            cruise = 1 - cruise
-        elif ev == "foreign_toggle":
-            ctrl = 0x11 if ctrl == OWN else OWN
-        elif ev == "eec1_burst":
-            eec1_drop = 5 + int(abs(tq)) % 20
-        elif ev == "ccvs1_burst":
-            ccvs1_drop = 5 + int(abs(tq)) % 40
-        elif ev == "plan_error":
-            sup.on_plan_error(t, "boom")
-            plan_ok = False
-        elif ev == "plan_nan":
-            sup.on_plan(t, make_plan(t, nan=True))
-            plan_ok = False
-        elif ev == "plan_good":
-            sup.on_plan(t, make_plan(t))
-            plan_ok, plan_t = True, t
-        elif ev in ("cmd_nan", "cmd_none", "cmd_release"):
-            cmd_kind = ev
-        elif ev.startswith("mode_"):
-            cmd_kind = "ok"
-            mode = {"mode_speed": OverrideMode.SPEED_CONTROL,
-                    "mode_limit": OverrideMode.SPEED_TORQUE_LIMIT,
-                    "mode_torque": OverrideMode.TORQUE_CONTROL}[ev]
-        elif ev == "speed_change":
-            v = SPEEDS[vi]
-        if eec1_drop > 0:
-            eec1_drop -= 1
-        else:
-            last_eec1 = t
-            late = ev == "eec1_late"
-            vs.engine_speed_rpm = Value(1150.0, t - 0.2 if late else t)
-            vs.actual_torque_pct = Value(35.0, t)
-            vs.drivers_demand_torque_pct = Value(60.0 if pedal else 30.0, t)
-            vs.controlling_sa = Value(ctrl, t)
-            if late:
-                last_eec1 = t - 0.2
-        if k % 10 == 0:
-            if ccvs1_drop > 0:
-                ccvs1_drop -= 10
-            else:
-                last_ccvs1 = t
-                vs.wheel_speed_mps = Value(v, t)
-                vs.brake_switch = Value(brake, t)
-                vs.clutch_switch = Value(0, t)
-                vs.cruise_active = Value(cruise, t)
-        vs.accel_pedal_pct = Value(pedal, t)
-        torque = math.nan if cmd_kind == "cmd_nan" else tq
-        if cmd_kind == "cmd_none":
-            command = None
-        elif cmd_kind == "cmd_release":
-            command = Tsc1Command.release()
-        else:
-            command = Tsc1Command(
-                mode, speed_rpm=None if mode is OverrideMode.TORQUE_CONTROL else 1100 + 5 * tq,
-                torque_pct=None if mode is OverrideMode.SPEED_CONTROL else torque)
+        world.apply(ev, tq, vi, t)
+        world.broadcast(vs, k, t, ev)
+        command = world.command(tq)
         engaged_before = sup.state is SupState.ENGAGED
         out = sup.filter(t, vs, command)
-
-        # an independent oracle of the disengage conditions
-        vv = vs.wheel_speed_mps.value
-        ours = command.torque_pct if command is not None else None
-        dd = vs.drivers_demand_torque_pct.value
-        cond = (
-            vs.brake_switch.value != 0
-            or vs.cruise_active.value != 1
-            or (pedal > 5.0 and (pedal > 30.0 or ours is None or dd is None
-                                 or not math.isfinite(ours) or dd > ours + 5.0))
-            or t - last_eec1 > cfg.eec1_stale_s
-            or t - last_ccvs1 > cfg.ccvs1_stale_s
-            or vs.controlling_sa.value not in (OWN, 0x00, 0xFE, 0xFF, None)
-            or not plan_ok or t - plan_t > cfg.plan_timeout_s
-            or command is None or command.mode is OverrideMode.NO_OVERRIDE
-            or not sup._cmd_finite(command)
-            or vv is None or not (19.0 <= vv <= 25.0)
-        )
-        cond_since = (cond_since if cond_since is not None else t) if cond else None
-
-        is_ctrl = out is not None and out.mode is not OverrideMode.NO_OVERRIDE
-        if is_ctrl:
-            n_ctrl += 1
-            # 1. no emitted TSC1 ever violates a limit
-            # rates apply between frames carrying the value; a value that (re)appears
-            # (engage, mode change) ramps from the engine's actual value
-            had = (None, None) if not engaged_before else last_fields
-            if had[0] is None:
-                ref_t = limits.clamp_torque(vs.actual_torque_pct.value)
-            if had[1] is None:
-                ref_s = limits.clamp_speed(vs.engine_speed_rpm.value)
-            dt = 0.0 if not engaged_before else t - prev_ctrl_t
-            assert limits.violations(out, ref_t, ref_s, dt) == [], (k, out)
-            if out.torque_pct is not None:
-                ref_t = out.torque_pct
-            if out.speed_rpm is not None:
-                ref_s = out.speed_rpm
-            prev_ctrl_t = t
-            last_fields = (out.torque_pct, out.speed_rpm)
-            # 2. every disengage condition ends the override within 100 ms
-            assert cond_since is None or t - cond_since < 0.1, (k, sup.last_reasons)
-            released_in_row = 0
-        else:
-            # 3. control never just goes silent: at least one mode-00 frame first
-            if prev_out is not None and prev_out.mode is not OverrideMode.NO_OVERRIDE:
-                assert out == Tsc1Command.release(), k
-            if out is not None:
-                released_in_row += 1
-                assert released_in_row <= release_frames
-            else:
-                released_in_row = 0
-        prev_out = out
-    event("engaged" if n_ctrl else "never engaged")
+        cond = _disengage_condition(world, vs, command, t, cfg)
+        props.check(k, t, vs, out, engaged_before, cond, sup)
+    event("engaged" if props.n_ctrl else "never engaged")
 
 
 KINDS = ("brake", "brake_na", "clutch", "park", "pedal", "cruise_off", "cruise_na",
