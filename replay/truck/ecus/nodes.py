@@ -19,6 +19,7 @@ truck does not fill are sent as N/A. A frame is ``Frame(t, arbitration_id, data)
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -198,6 +199,9 @@ def claim_frames(t: float) -> list[Frame]:
     return out
 
 
+_Send = Callable[[float, PlantState, list[Frame]], None]
+
+
 class TruckEcus:
     """The broadcasting side of the virtual ECUs, fed with the plant's state.
 
@@ -215,6 +219,7 @@ class TruckEcus:
         self._make_packers()
         self.ec1_payload = ec1_payload(params)
         self._make_schedule(start_t + CLAIM_WAIT_S)
+        self._cruise: tuple[float | None, bool] = (None, False)  # (set speed, enabled) of due
         self._trip0: float | None = None
         self._pending: list[Frame] = []  # BAM data packets not yet due
         self._tsc1_next = -1.0  # next transmission TSC1 while shifting
@@ -280,6 +285,17 @@ class TruckEcus:
         self._vds = _Periodic(pid(6, pgns.VDS, NAV_SA), cfg.vds_period_s, t0 + 0.027)
         self._vdhr = _Periodic(pid(6, pgns.VDHR, ENGINE_SA), cfg.vdhr_period_s, t0 + 0.061)
         self._ec1 = _Periodic(0, cfg.ec1_period_s, t0 + 0.5)
+        # the periodic messages in send order, each with the step that sends it
+        self._broadcasts: tuple[tuple[_Periodic, _Send], ...] = (
+            (self._eec1, self._send_eec1),
+            (self._eec2, self._send_eec2),
+            (self._lfe1, self._send_lfe1),
+            (self._ccvs1, self._send_engine_ccvs1),
+            (self._ccvs1c, self._send_cab_ccvs1),
+            (self._etc2, self._send_etc2),
+            (self._vds, self._send_vds),
+            (self._vdhr, self._send_vdhr),
+        )
 
     # ------------------------------------------------------------------ broadcast
     def due(
@@ -292,26 +308,15 @@ class TruckEcus:
     ) -> None:
         """Append every frame due at or before ``t`` (from the state ``st`` at t).
 
-        One step per message group, in this order (it fixes the frames' order on the
-        bus and the noise draws). Runs every simulated tick: each due check is inline,
-        so a tick with nothing due costs no call.
+        One step per message group, in this order (it fixes the frames' order on the bus
+        and the noise draws): the periodic messages of ``_broadcasts``, the
+        transmission's TSC1 while it shifts, EC1 by BAM. Runs every simulated tick: the
+        due checks are inline, so a message with nothing due costs no call.
         """
-        if self._eec1.next_t <= t:
-            self._send_eec1(t, st, out)
-        if self._eec2.next_t <= t:
-            self._send_eec2(t, st, out)
-        if self._lfe1.next_t <= t:
-            self._send_lfe1(t, st, out)
-        if self._ccvs1.next_t <= t:
-            self._send_engine_ccvs1(t, st, cruise_set_mps, cruise_enabled, out)
-        if self._ccvs1c.next_t <= t:
-            self._send_cab_ccvs1(t, st, out)
-        if self._etc2.next_t <= t:
-            self._send_etc2(t, st, out)
-        if self._vds.next_t <= t:
-            self._send_vds(t, st, out)
-        if self._vdhr.next_t <= t:
-            self._send_vdhr(t, st, out)
+        self._cruise = (cruise_set_mps, cruise_enabled)
+        for p, send in self._broadcasts:
+            if p.next_t <= t:
+                send(t, st, out)
         if self.cfg.transmission_tsc1 and (st.shifting or self._tsc1_active):
             self._transmission_tsc1(t, st, out)
         if self._ec1.next_t <= t:
@@ -369,16 +374,10 @@ class TruckEcus:
             out.append(Frame(p.next_t, p.arbitration_id, self.lfe1.pack((fuel, inst, avg))))
             p.next_t += p.period
 
-    def _send_engine_ccvs1(
-        self,
-        t: float,
-        st: PlantState,
-        cruise_set_mps: float | None,
-        cruise_enabled: bool,
-        out: list[Frame],
-    ) -> None:
+    def _send_engine_ccvs1(self, t: float, st: PlantState, out: list[Frame]) -> None:
         """CCVS1 from the engine: wheel speed with ripple and the cruise control state."""
         cfg, nz, p = self.cfg, self._noise, self._ccvs1
+        cruise_set_mps, cruise_enabled = self._cruise
         while p.next_t <= t:
             v = st.v + cfg.speed_sigma_mps * nz() if st.v > 0.05 else 0.0
             set_kmh = None if cruise_set_mps is None else cruise_set_mps * KMH_PER_MPS
