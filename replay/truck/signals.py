@@ -244,92 +244,75 @@ def _opt(x: float) -> float | None:
 _Stream = tuple[F64, int, Callable[[int], Any]]
 
 
-def _eec1_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
-    def build(i: int) -> bytes:
-        return pk.eec1.pack(
-            (
-                s["eec1_torque_mode"][i],
-                s[TORQUE_KEY][i] - np.floor(s[TORQUE_KEY][i]),
-                s["eec1_demand_torque_pct"][i],
-                np.floor(s[TORQUE_KEY][i]),
-                s["eec1_engine_speed_rpm"][i],
-                s["eec1_controlling_sa"][i],
-            )
-        )
-
-    return s["eec1_t"], build_id(3, pgns.EEC1, ENGINE_SA), build
-
-
-def _eec2_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
-    def build(i: int) -> bytes:
-        return pk.eec2.pack((s["eec2_accel_pedal_pct"][i], s["eec2_engine_load_pct"][i]))
-
-    return s["eec2_t"], build_id(3, pgns.EEC2, ENGINE_SA), build
-
-
-def _lfe1_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
-    def build(i: int) -> bytes:
-        return pk.lfe1.pack((s["lfe1_fuel_rate_lph"][i],))
-
-    return s["lfe1_t"], build_id(6, pgns.LFE1, ENGINE_SA), build
-
-
-def _ccvs1_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
+def _message_streams(s: Mapping[str, F64], pk: _Packers) -> list[_Stream]:
+    """One stream per broadcast message, in the rig's send order (it breaks ties between
+    equal times)."""
     kmh = KMH_PER_MPS
-
-    def build(i: int) -> bytes:
-        return pk.ccvs1.pack(
-            (
-                s["ccvs1_wheel_speed_mps"][i] * kmh,
-                s["ccvs1_cruise_active"][i],
-                _opt(s["ccvs1_cruise_set_speed_mps"][i] * kmh),
-            )
-        )
-
-    return s["ccvs1_t"], build_id(6, pgns.CCVS1, ENGINE_SA), build
-
-
-def _ccvs1cab_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
-    def build(i: int) -> bytes:
-        return pk.ccvs1cab.pack((s["ccvs1cab_brake_switch"][i], s["ccvs1cab_clutch_switch"][i]))
-
-    return s["ccvs1cab_t"], build_id(6, pgns.CCVS1, CAB_SA), build
-
-
-def _etc2_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
-    def build(i: int) -> bytes:
-        return pk.etc2.pack(
-            (s["etc2_selected_gear"][i], _opt(s["etc2_gear_ratio"][i]), s["etc2_current_gear"][i])
-        )
-
-    return s["etc2_t"], build_id(6, pgns.ETC2, TRANSMISSION_SA), build
-
-
-def _vds_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
-    def build(i: int) -> bytes:
-        return pk.vds.pack((s["vds_altitude_m"][i], s["vds_pitch_deg"][i]))
-
-    return s["vds_t"], build_id(6, pgns.VDS, NAV_SA), build
-
-
-def _vdhr_stream(s: Mapping[str, F64], pk: _Packers) -> _Stream:
-    def build(i: int) -> bytes:
-        return pk.vdhr.pack((s["vdhr_total_distance_m"][i],))
-
-    return s["vdhr_t"], build_id(6, pgns.VDHR, ENGINE_SA), build
-
-
-# in this order (it breaks ties between equal times, as the rig's send order does)
-_MESSAGE_STREAMS = (
-    _eec1_stream,
-    _eec2_stream,
-    _lfe1_stream,
-    _ccvs1_stream,
-    _ccvs1cab_stream,
-    _etc2_stream,
-    _vds_stream,
-    _vdhr_stream,
-)
+    return [
+        (
+            s["eec1_t"],
+            build_id(3, pgns.EEC1, ENGINE_SA),
+            lambda i: pk.eec1.pack(
+                (
+                    s["eec1_torque_mode"][i],
+                    s[TORQUE_KEY][i] - np.floor(s[TORQUE_KEY][i]),
+                    s["eec1_demand_torque_pct"][i],
+                    np.floor(s[TORQUE_KEY][i]),
+                    s["eec1_engine_speed_rpm"][i],
+                    s["eec1_controlling_sa"][i],
+                )
+            ),
+        ),
+        (
+            s["eec2_t"],
+            build_id(3, pgns.EEC2, ENGINE_SA),
+            lambda i: pk.eec2.pack((s["eec2_accel_pedal_pct"][i], s["eec2_engine_load_pct"][i])),
+        ),
+        (
+            s["lfe1_t"],
+            build_id(6, pgns.LFE1, ENGINE_SA),
+            lambda i: pk.lfe1.pack((s["lfe1_fuel_rate_lph"][i],)),
+        ),
+        (
+            s["ccvs1_t"],
+            build_id(6, pgns.CCVS1, ENGINE_SA),
+            lambda i: pk.ccvs1.pack(
+                (
+                    s["ccvs1_wheel_speed_mps"][i] * kmh,
+                    s["ccvs1_cruise_active"][i],
+                    _opt(s["ccvs1_cruise_set_speed_mps"][i] * kmh),
+                )
+            ),
+        ),
+        (
+            s["ccvs1cab_t"],
+            build_id(6, pgns.CCVS1, CAB_SA),
+            lambda i: pk.ccvs1cab.pack(
+                (s["ccvs1cab_brake_switch"][i], s["ccvs1cab_clutch_switch"][i])
+            ),
+        ),
+        (
+            s["etc2_t"],
+            build_id(6, pgns.ETC2, TRANSMISSION_SA),
+            lambda i: pk.etc2.pack(
+                (
+                    s["etc2_selected_gear"][i],
+                    _opt(s["etc2_gear_ratio"][i]),
+                    s["etc2_current_gear"][i],
+                )
+            ),
+        ),
+        (
+            s["vds_t"],
+            build_id(6, pgns.VDS, NAV_SA),
+            lambda i: pk.vds.pack((s["vds_altitude_m"][i], s["vds_pitch_deg"][i])),
+        ),
+        (
+            s["vdhr_t"],
+            build_id(6, pgns.VDHR, ENGINE_SA),
+            lambda i: pk.vdhr.pack((s["vdhr_total_distance_m"][i],)),
+        ),
+    ]
 
 
 def _claim_and_ec1_stream(series: Mapping[str, F64], ec1: bytes, period_s: float) -> _Stream:
@@ -355,7 +338,7 @@ def frames_from_series(
     with ``ec1`` (see ``replay.truck.ecus.nodes.ec1_payload``) also the nodes' address claims at the
     start and EC1 by BAM every ``ec1_period_s``, as the rig sends them."""
     pk = _Packers()
-    streams = [make(series, pk) for make in _MESSAGE_STREAMS]
+    streams = _message_streams(series, pk)
     if ec1 is not None:
         streams.append(_claim_and_ec1_stream(series, ec1, ec1_period_s))
     # merge the streams in time order
