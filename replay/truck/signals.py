@@ -246,72 +246,30 @@ _Stream = tuple[F64, int, Callable[[int], Any]]
 
 def _message_streams(s: Mapping[str, F64], pk: _Packers) -> list[_Stream]:
     """One stream per broadcast message, in the rig's send order (it breaks ties between
-    equal times)."""
+    equal times). The columns are bound once: no dict lookups per frame."""
     kmh = KMH_PER_MPS
+    mode, tq, dem, rpm, csa = (s[k] for k in ("eec1_torque_mode", TORQUE_KEY,
+                                              "eec1_demand_torque_pct",
+                                              "eec1_engine_speed_rpm", "eec1_controlling_sa"))
+    ped, load, fuel = s["eec2_accel_pedal_pct"], s["eec2_engine_load_pct"], s["lfe1_fuel_rate_lph"]
+    wheel, cc, cc_set = (s[k] for k in ("ccvs1_wheel_speed_mps", "ccvs1_cruise_active",
+                                        "ccvs1_cruise_set_speed_mps"))
+    brk, clu = s["ccvs1cab_brake_switch"], s["ccvs1cab_clutch_switch"]
+    sel, ratio, cur = s["etc2_selected_gear"], s["etc2_gear_ratio"], s["etc2_current_gear"]
+    alt, pitch, odo = s["vds_altitude_m"], s["vds_pitch_deg"], s["vdhr_total_distance_m"]
     return [
-        (
-            s["eec1_t"],
-            build_id(3, pgns.EEC1, ENGINE_SA),
-            lambda i: pk.eec1.pack(
-                (
-                    s["eec1_torque_mode"][i],
-                    s[TORQUE_KEY][i] - np.floor(s[TORQUE_KEY][i]),
-                    s["eec1_demand_torque_pct"][i],
-                    np.floor(s[TORQUE_KEY][i]),
-                    s["eec1_engine_speed_rpm"][i],
-                    s["eec1_controlling_sa"][i],
-                )
-            ),
-        ),
-        (
-            s["eec2_t"],
-            build_id(3, pgns.EEC2, ENGINE_SA),
-            lambda i: pk.eec2.pack((s["eec2_accel_pedal_pct"][i], s["eec2_engine_load_pct"][i])),
-        ),
-        (
-            s["lfe1_t"],
-            build_id(6, pgns.LFE1, ENGINE_SA),
-            lambda i: pk.lfe1.pack((s["lfe1_fuel_rate_lph"][i],)),
-        ),
-        (
-            s["ccvs1_t"],
-            build_id(6, pgns.CCVS1, ENGINE_SA),
-            lambda i: pk.ccvs1.pack(
-                (
-                    s["ccvs1_wheel_speed_mps"][i] * kmh,
-                    s["ccvs1_cruise_active"][i],
-                    _opt(s["ccvs1_cruise_set_speed_mps"][i] * kmh),
-                )
-            ),
-        ),
-        (
-            s["ccvs1cab_t"],
-            build_id(6, pgns.CCVS1, CAB_SA),
-            lambda i: pk.ccvs1cab.pack(
-                (s["ccvs1cab_brake_switch"][i], s["ccvs1cab_clutch_switch"][i])
-            ),
-        ),
-        (
-            s["etc2_t"],
-            build_id(6, pgns.ETC2, TRANSMISSION_SA),
-            lambda i: pk.etc2.pack(
-                (
-                    s["etc2_selected_gear"][i],
-                    _opt(s["etc2_gear_ratio"][i]),
-                    s["etc2_current_gear"][i],
-                )
-            ),
-        ),
-        (
-            s["vds_t"],
-            build_id(6, pgns.VDS, NAV_SA),
-            lambda i: pk.vds.pack((s["vds_altitude_m"][i], s["vds_pitch_deg"][i])),
-        ),
-        (
-            s["vdhr_t"],
-            build_id(6, pgns.VDHR, ENGINE_SA),
-            lambda i: pk.vdhr.pack((s["vdhr_total_distance_m"][i],)),
-        ),
+        (s["eec1_t"], build_id(3, pgns.EEC1, ENGINE_SA), lambda i: pk.eec1.pack(
+            (mode[i], tq[i] - np.floor(tq[i]), dem[i], np.floor(tq[i]), rpm[i], csa[i]))),
+        (s["eec2_t"], build_id(3, pgns.EEC2, ENGINE_SA), lambda i: pk.eec2.pack((ped[i], load[i]))),
+        (s["lfe1_t"], build_id(6, pgns.LFE1, ENGINE_SA), lambda i: pk.lfe1.pack((fuel[i],))),
+        (s["ccvs1_t"], build_id(6, pgns.CCVS1, ENGINE_SA), lambda i: pk.ccvs1.pack(
+            (wheel[i] * kmh, cc[i], _opt(cc_set[i] * kmh)))),
+        (s["ccvs1cab_t"], build_id(6, pgns.CCVS1, CAB_SA),
+         lambda i: pk.ccvs1cab.pack((brk[i], clu[i]))),
+        (s["etc2_t"], build_id(6, pgns.ETC2, TRANSMISSION_SA),
+         lambda i: pk.etc2.pack((sel[i], _opt(ratio[i]), cur[i]))),
+        (s["vds_t"], build_id(6, pgns.VDS, NAV_SA), lambda i: pk.vds.pack((alt[i], pitch[i]))),
+        (s["vdhr_t"], build_id(6, pgns.VDHR, ENGINE_SA), lambda i: pk.vdhr.pack((odo[i],))),
     ]
 
 
