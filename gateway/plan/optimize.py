@@ -60,9 +60,13 @@ class Optimizer:
     def __init__(self, config: OptimizerConfig | None = None) -> None:
         self.config = config or OptimizerConfig()
 
-    def costs(self, futures: np.ndarray, predictions: np.ndarray, v_target: float
+    def costs(self, futures: np.ndarray, predictions: np.ndarray, v_target: float,
+              time_price: float | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per candidate: total cost (NaN = excluded), fuel [L], mean v, |mean v - v_t|."""
+        """Per candidate: total cost (NaN = excluded), fuel [L], mean v, |mean v - v_t|.
+        ``time_price`` overrides the configured one for this call (a planner that
+        derives it per step)."""
+        price = self.config.time_price if time_price is None else float(time_price)
         fut = np.asarray(futures, dtype=np.float64)
         pred = np.asarray(predictions, dtype=np.float64)
         if fut.ndim != 3 or pred.ndim != 3 or fut.shape[:2] != pred.shape[:2] \
@@ -74,9 +78,8 @@ class Optimizer:
             fuel = pred[:, :, 2].sum(axis=1)
             mean_v = fut[:, :, 0].mean(axis=1)
             dev = np.abs(mean_v - v_target)
-            if self.config.time_price > 0.0:
-                total = self.config.w1 * fuel + self.config.time_price * durations(
-                    fut, self.config.ds)
+            if price > 0.0:
+                total = self.config.w1 * fuel + price * durations(fut, self.config.ds)
             else:
                 total = self.config.w1 * fuel + self.config.w2 * dev
         ok &= np.isfinite(total)
@@ -84,10 +87,11 @@ class Optimizer:
         return total, fuel, mean_v, dev
 
     def optimize(self, t: float, futures: np.ndarray, predictions: np.ndarray,
-                 v_target: float, s_start: float, v_start: float | None = None) -> Plan:
+                 v_target: float, s_start: float, v_start: float | None = None,
+                 time_price: float | None = None) -> Plan:
         if not np.isfinite(v_target):
             raise PlanningError(f"target speed is not finite: {v_target}")
-        total, fuel, mean_v, dev = self.costs(futures, predictions, v_target)
+        total, fuel, mean_v, dev = self.costs(futures, predictions, v_target, time_price)
         ok = np.flatnonzero(np.isfinite(total))
         if ok.size == 0:
             raise PlanningError(f"all {total.shape[0]} candidates are NaN/inf or none given")

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gateway.features import L_F
+from gateway.features import DS, L_F
 from gateway.plan.futures import FutureConfig, FutureSampler, FutureSet
 from gateway.plan.optimize import Optimizer, OptimizerConfig
 from gateway.plan.predictor import Predictor
@@ -29,6 +29,29 @@ log = logging.getLogger(__name__)
 class PlanStepConfig:
     v_target: float = 22.0  # default target speed [m/s]
     allow_partial_lookahead: bool = True  # near the route's end: plan on a flat extension
+    # price time by the model's own flat-road fuel curve at the target each step (two
+    # constant-speed flat futures at v_t -/+ time_price_dv ride along in the batch): the
+    # price at which holding v_t on a flat road is optimal, lambda = v_t^2 dF/dv / D
+    time_price_auto: bool = False
+    time_price_dv: float = 0.3  # [m/s]
+
+
+def flat_pair(v_target: float, dv: float, l_f: int = L_F) -> np.ndarray:
+    """(2, l_f, 3) constant speeds v_t - dv and v_t + dv on a flat road."""
+    out = np.zeros((2, l_f, 3), dtype=np.float32)
+    out[0, :, 0] = max(v_target - dv, 0.1)
+    out[1, :, 0] = v_target + dv
+    return out
+
+
+def flat_time_price(pred_pair: np.ndarray, v_target: float, dv: float, ds: float = DS
+                    ) -> float:
+    """Price of time [L/s] from the predicted fuel of ``flat_pair``: the marginal fuel of
+    going faster over the look-ahead per second saved, clipped to [0, 0.05]."""
+    f_lo, f_hi = (float(np.sum(pred_pair[k, :, 2])) for k in (0, 1))
+    distance = pred_pair.shape[1] * ds
+    lam = (f_hi - f_lo) / (2.0 * dv) * v_target * v_target / distance
+    return float(np.clip(lam, 0.0, 0.05)) if np.isfinite(lam) else 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,18 +122,29 @@ class Planner:
             raise PlanningError(f"vehicle is off the route ({la.state.value}, "
                                 f"s = {la.s_route:.0f} m)")
         fs = self.future_sampler.sample(v0, vt, la)
+        futures = fs.futures
+        c = self.config
+        if c.time_price_auto:
+            futures = np.concatenate([futures, flat_pair(vt, c.time_price_dv, L_F)])
         try:
-            pred = self.predictor.predict(samples.samples, latest, fs.futures)
+            pred = self.predictor.predict(samples.samples, latest, futures)
         except PlanningError:
             raise
         except Exception as exc:  # a model failure must become a disengage, not a crash
             raise PlanningError(f"predictor failed: {type(exc).__name__}: {exc}") from exc
         pred = np.asarray(pred)
-        n = fs.futures.shape[0]
+        n = futures.shape[0]
         if pred.shape != (n, L_F, 3):
             raise PlanningError(f"predictor returned shape {pred.shape}, expected "
                                 f"({n}, {L_F}, 3)")
-        plan = self.optimizer.optimize(t, fs.futures, pred, vt, s_start=s_now, v_start=v0)
+        lam = None
+        if c.time_price_auto:
+            lam = flat_time_price(pred[-2:], vt, c.time_price_dv)
+            pred = pred[:-2]
+        plan = self.optimizer.optimize(t, fs.futures, pred, vt, s_start=s_now, v_start=v0,
+                                       time_price=lam)
+        if lam is not None:
+            plan.info["time_price"] = lam
         plan.info.update({"tier": int(samples.tier), "anchors": int(fs.anchors.shape[0]),
                           "route_state": la.state.value, "s_route": float(la.s_route)})
         return PlanStep(plan, fs, pred)

@@ -60,6 +60,9 @@ class PlannerConfig:
     # price of time [L/s] in the cost instead of the mean-speed term: C = w1 sum(f) +
     # time_price x duration over the look-ahead (0 = the paper's cost)
     time_price: float = 0.0
+    # derive the price of time each step from the model's own flat-road fuel curve at the
+    # target (gateway.plan.planner.PlanStepConfig.time_price_auto); overrides time_price
+    time_price_auto: bool = False
     x: int = 20  # candidates per anchor bound: x^2 candidate futures
     v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
     # plan from where the last plan said the truck should be (its speed at the present
