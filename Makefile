@@ -12,9 +12,9 @@ $(BIN)/python:
 venv-runtime: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e .
 
-# Everything: runtime, training (torch CPU 2.13.0) and test tools.
+# Everything: runtime, training (torch CPU 2.13.0), Ray, Foxglove and test tools.
 venv-full: $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[train,test]'
+	$(BIN)/python -m pip install --quiet -e '.[train,test,cluster,live]'
 
 lint: venv-full
 	$(BIN)/ruff check gateway models replay tests

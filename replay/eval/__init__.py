@@ -5,5 +5,5 @@ with the plant's true physics and the whole route), ``table2`` (Table II: every 
 the evaluation scenarios), ``demo`` (NPC against cruise control on the built-in route)
 and ``cli`` (``npc eval``, ``npc demo``).
 
-May import ``gateway``, ``replay.mcap``, ``replay.truck`` and ``replay.workers``.
+May import ``gateway``, ``replay.mcap``, ``replay.truck`` and ``replay.executors``.
 """

@@ -1,6 +1,7 @@
 """``npc eval`` (Table II, closed loop) and ``npc demo`` (NPC vs cruise control).
 
-``npc eval [--quick] [--json] [--out DIR] [--jobs N] [--vecto]``:
+``npc eval [--quick] [--json] [--out DIR] [--jobs N] [--executor local|ray
+[--ray-address ADDR]] [--vecto]``:
 
 Every method (PCC, CC, oracle, NPC with NVFormer / LSTM / Transformer) on the 15
 evaluation scenarios at six target speeds (``replay.eval.table2`` has the protocol). Prints a
@@ -17,6 +18,8 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+from replay.executors import add_executor_arguments, spec_from_args
+
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     _register_eval(sub)
@@ -31,6 +34,7 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--out", type=Path, default=Path("out/eval"),
                    help="output directory (default out/eval)")
     p.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
+    add_executor_arguments(p)
     p.add_argument("--methods", default=None,
                    help="comma-separated subset of pcc,cc,oracle,npc_nvformer,npc_lstm,"
                         "npc_transformer")
@@ -80,6 +84,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"unknown method(s) {', '.join(bad)}; known: {', '.join(ev.METHODS)}")
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    try:
+        where = spec_from_args(args, args.jobs)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
     if args.approach is not None:
         from replay.truck.scenarios import approach_road
 
@@ -94,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = ev.EvalConfig(
         methods=tuple(methods), roads=_csv(args.scenarios),
         targets=_csv(args.speeds, float) or ev.TARGETS, mass_error_pct=args.mass_error_pct,
-        distance_m=args.distance, jobs=args.jobs,
+        distance_m=args.distance, jobs=args.jobs, executor=where.kind,
+        ray_address=where.ray_address,
         approach_m=ev.APPROACH_M if args.approach is None else args.approach,
         overrides=overrides,
         degree={"auto": 0, "linear": 1, "quadratic": 2}[args.fit],

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from replay.workers import pool_results
+from replay.executors import ExecutorSpec, run_tasks
 
 log = logging.getLogger(__name__)
 
@@ -285,24 +285,21 @@ def _fmt(x: Any) -> str:
     return f"{float(x):.6g}"
 
 
-def run_all(specs: Sequence[RunSpec], jobs: int = 2, progress: bool = True
-            ) -> list[dict[str, Any]]:
-    """Every run, in parallel processes when ``jobs`` > 1, with a progress bar."""
+def run_all(specs: Sequence[RunSpec], jobs: int = 2, progress: bool = True,
+            executor: ExecutorSpec | None = None) -> list[dict[str, Any]]:
+    """Every run, with a progress bar: on ``executor`` (default: ``jobs`` local processes,
+    in this one when ``jobs`` is 1)."""
     from tqdm import tqdm
 
     order = sorted(specs, key=_expected_cost, reverse=True)  # long ones first
     rows: list[dict[str, Any]] = []
     bar = tqdm(total=len(order), desc="npc eval", unit="run", disable=not progress,
                dynamic_ncols=True)
-    try:
-        if jobs <= 1:
-            for spec in order:
-                rows.append(run_one(spec))
-                bar.update(1)
-        else:  # workers stop with this process (SIGTERM included: replay.workers)
-            for row in pool_results(run_one, order, jobs, maxtasksperchild=40):
-                rows.append(row)
-                bar.update(1)
+    where = executor or ExecutorSpec("local", max(1, jobs))
+    try:  # workers stop with this process (SIGTERM included: replay.executors)
+        for row in run_tasks(run_one, order, where, maxtasksperchild=40):
+            rows.append(row)
+            bar.update(1)
     finally:
         bar.close()
     key = {s.key: i for i, s in enumerate(specs)}
@@ -592,6 +589,8 @@ class EvalConfig:
     approach_m: float = APPROACH_M
     overrides: tuple[tuple[str, Any], ...] = ()  # gateway configuration (``--set``)
     jobs: int = 2
+    executor: str = "local"  # or "ray" (replay.executors)
+    ray_address: str | None = None
     degree: int = 0  # 0 = auto (quadratic with >= 5 speeds, else linear)
     v_read: float = V_READ
     vecto_dir: str = str(DEFAULT_VECTO_DIR)
@@ -642,7 +641,8 @@ def evaluate(cfg: EvalConfig, out_dir: Path | None, title: str = "Table II") -> 
     runnable = [m for m in cfg.methods if m not in missing]
     series_dir = out_dir / "runs" if (out_dir is not None and cfg.write_series) else None
     specs = specs_for(cfg, roads, runnable, series_dir)
-    rows = run_all(specs, cfg.jobs, cfg.progress)
+    rows = run_all(specs, cfg.jobs, cfg.progress,
+                   ExecutorSpec(cfg.executor, cfg.jobs, cfg.ray_address))
     methods = list(cfg.methods)
     if "oracle" in runnable:
         methods.insert(methods.index("oracle") + 1, "oracle_dp")

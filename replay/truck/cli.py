@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from gateway.errors import ConfigError
+from replay.executors import add_executor_arguments, spec_from_args
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +123,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     f.add_argument("--seed", type=int, default=0, help="fleet seed (routes, loads, drivers)")
     f.add_argument("--split", type=int, default=1,
                    help="N: the same km as 26 N trips of 1/N route each (more distinct trips)")
-    f.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    f.add_argument("--workers", "--jobs", type=int, default=2,
+                   help="worker processes, or CPUs of a local Ray (default 2)")
+    add_executor_arguments(f)
     f.add_argument(
         "--mcap",
         choices=("none", "excerpt", "full"),
@@ -420,14 +423,19 @@ def run_fleet(args: argparse.Namespace) -> int:
                 )
         print(f"total {spec.total_distance_m / 1000:.0f} km in {len(spec.trips)} trips")
         return 0
+    try:
+        where = spec_from_args(args, args.workers)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
     res = generate(
-        spec, out, workers=args.workers, mcap=args.mcap, excerpt_s=args.excerpt_s, trips=trips
+        spec, out, workers=args.workers, mcap=args.mcap, excerpt_s=args.excerpt_s, trips=trips,
+        executor=where,
     )
     tot = res.manifest["totals"]
     print(
         f"{tot['trips']} trips, {tot['distance_m'] / 1000:.1f} km, "
         f"{tot['fuel_l_per_100km']:.2f} L/100 km, in {res.wall_s:.1f} s "
-        f"with {args.workers} workers -> {out}"
+        f"on {where.describe()} -> {out}"
     )
     if args.json:
         print(

@@ -36,8 +36,8 @@ from typing import Any
 import numpy as np
 
 from gateway.errors import ConfigError, InputFormatError
+from replay.executors import ExecutorSpec, run_tasks
 from replay.truck.roads import KMH, RoadProfile, Terrain, generate_terrain
-from replay.workers import pool_results
 
 log = logging.getLogger(__name__)
 
@@ -381,8 +381,10 @@ def generate(
     mcap: str = "excerpt",
     excerpt_s: float = 300.0,
     trips: Sequence[int] | None = None,
+    executor: ExecutorSpec | None = None,
 ) -> FleetResult:
-    """Simulate the fleet's trips (all, or the ``trips`` ids) into ``out_dir``."""
+    """Simulate the fleet's trips (all, or the ``trips`` ids) into ``out_dir``, on
+    ``executor`` (default: ``workers`` local processes)."""
     if mcap not in ("none", "excerpt", "full"):
         raise ConfigError(f"mcap must be none, excerpt or full, got {mcap!r}")
     if workers < 1:
@@ -395,11 +397,11 @@ def generate(
     todo.sort(key=lambda t: -t.distance_m)  # longest first: better load balance
     jobs = [(spec, t, out, mcap, excerpt_s) for t in todo]
     wall0 = time.perf_counter()
-    if workers == 1 or len(jobs) == 1:
-        results = [_run_one(j) for j in jobs]
-    else:
-        # workers stop with this process, on SIGTERM too (replay.workers)
-        results = list(pool_results(_run_one, jobs, workers, start_method="fork"))
+    where = executor or ExecutorSpec("local", workers)
+    if where.kind == "local" and len(jobs) == 1:
+        where = ExecutorSpec("local", 1)
+    # workers stop with this process, on SIGTERM too (replay.executors)
+    results = list(run_tasks(_run_one, jobs, where, start_method="fork"))
     wall = time.perf_counter() - wall0
     results.sort(key=lambda r: r["trip_id"])
     dist = sum(r["distance_m"] for r in results)

@@ -1,4 +1,4 @@
-"""Worker pools of npc eval / npc fleet stop with their parent (replay.workers)."""
+"""Worker pools of npc eval / npc fleet stop with their parent (replay.executors)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from replay.workers import (
+from replay.executors import (
     RemoteTraceback,
     Terminated,
     WorkerDied,
@@ -117,7 +117,7 @@ def test_a_worker_that_dies_is_an_error_not_a_hang() -> None:
 
 
 def test_workers_are_replaced_after_maxtasksperchild() -> None:
-    pids = list(pool_results(_pid, range(7), 1, start_method="fork", maxtasksperchild=2))
+    pids = list(pool_results(_pid, range(7), 1, start_method="spawn", maxtasksperchild=2))
     assert sorted(pids.count(p) for p in set(pids)) == [1, 2, 2, 2]
     assert _pool_workers() == []
 
@@ -136,6 +136,8 @@ def test_no_items_and_bad_arguments() -> None:
         list(pool_results(_square, range(3), 0))
     with pytest.raises(ValueError, match="maxtasksperchild must be at least 1, got 0"):
         list(pool_results(_square, range(3), 2, maxtasksperchild=0))
+    with pytest.raises(ValueError, match="maxtasksperchild needs start_method='spawn'"):
+        list(pool_results(_square, range(3), 2, start_method="fork", maxtasksperchild=2))
 
 
 def _alive(pid: int) -> bool:
@@ -155,7 +157,7 @@ def test_sigterm_to_the_parent_stops_the_workers(tmp_path: Path, method: str) ->
     script = tmp_path / "parent.py"
     script.write_text(textwrap.dedent(f"""
         import os, sys, time
-        from replay.workers import Terminated, pool_results
+        from replay.executors import Terminated, pool_results
 
         def work(i):
             # one write(2) of under PIPE_BUF bytes: the two workers' lines cannot
