@@ -17,8 +17,9 @@ import sys
 from collections.abc import Sequence
 from importlib.metadata import EntryPoint, entry_points
 
-from gateway import __version__
 from gateway.errors import NpcError
+from gateway.service.about import VersionAction
+from gateway.service.bus import ArgumentParser
 
 log = logging.getLogger("npc")
 
@@ -35,10 +36,10 @@ def command_plugins() -> list[EntryPoint]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(  # --bus-kwargs key=value only (gateway.service.bus)
         prog="npc", description="Neural Predictive Control gateway for J1939 trucks"
     )
-    parser.add_argument("--version", action="version", version=f"npc {__version__}")
+    parser.add_argument("--version", action=VersionAction)
     parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logs")
     parser.add_argument(
         "-v", "--verbose", action="count", default=0, help="more log output (repeatable)"

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from gateway.errors import BusError, ConfigError, ModelError, NpcError
+from gateway.service.about import claim_line, start_lines
 from gateway.service.config import GatewayConfig, load_config
 from gateway.service.startup import build_core, open_configured_bus, open_recorder
 
@@ -123,21 +124,12 @@ def run_gateway(args: argparse.Namespace) -> int:
             if recorder is not None:
                 recorder.close()
             return 0
-        where = f"{config.bus.interface}:{config.bus.channel}"
         if reasons:
-            msg = "; ".join(reasons)
-            log.warning("PASSIVE (decode and record only, no TSC1 will be sent): %s", msg)
-            print(f"npc run: PASSIVE on {where}: {msg}", flush=True)
-        else:
-            double = " with the TEST DOUBLE predictor" if \
-                config.planner.predictor == "test-double" else ""
-            print(f"npc run: ACTIVE{double} on {where} (SA "
-                  f"0x{config.identity.source_address:02X}, planner {config.planner.planner}, "
-                  f"target "
-                  f"{config.planner.target_speed_mps:.2f} m/s)", flush=True)
-        if recorder is not None:
-            print(f"npc run: recording to {getattr(recorder, 'path', config.recording.path)}",
-                  flush=True)
+            log.warning("PASSIVE (decode and record only, no TSC1 will be sent): %s",
+                        "; ".join(reasons))
+        recording = (None if recorder is None
+                     else str(getattr(recorder, "path", config.recording.path)))
+        print("\n".join(start_lines(config, core, reasons, recording)), flush=True)
         proc = None
         if not reasons and config.runtime.planner_process and not args.planner_in_thread:
             from gateway.service.planner_process import PlannerProcess, planner_spec
@@ -155,7 +147,8 @@ def run_gateway(args: argparse.Namespace) -> int:
                                  helper_rt_priority=config.runtime.helper_rt_priority or None,
                                  bus_factory=lambda: open_configured_bus(config),
                                  status_interval_s=args.status_interval,
-                                 bus_name=str(config.bus.channel))
+                                 bus_name=str(config.bus.channel),
+                                 status_callback=_ClaimReport(core))
         rc = runtime.run(stop, duration_s=args.duration)
         s = runtime.sender.stats
         print(f"npc run: stopped; {s.sent} TSC1 frames sent, {runtime.stats.rx_frames} frames "
@@ -164,6 +157,20 @@ def run_gateway(args: argparse.Namespace) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+class _ClaimReport:
+    """Status callback: prints the address claim's result once it has one (the first
+    status comes after the 250 ms of J1939-81), and again when it changes."""
+
+    def __init__(self, core: Any) -> None:
+        self.core, self.said = core, ""
+
+    def __call__(self, status: dict[str, Any]) -> None:
+        line = claim_line(self.core)
+        if line != self.said:
+            self.said = line
+            print(line, flush=True)
 
 
 def _open_with_retry(config: GatewayConfig, stop: threading.Event) -> Any:

@@ -23,7 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Record a bus to an MCAP file Foxglove opens directly. Killing the "
         "recorder loses at most about a second; SIGINT/SIGTERM finish the file cleanly.",
     )
-    p.add_argument("out", type=Path, metavar="OUT.mcap")
+    p.add_argument("out", type=Path, metavar="OUT.mcap", nargs="?", default=None,
+                   help="the recording (or -f/--file OUT.mcap, as python -m can.logger)")
+    p.add_argument("-f", "--file", dest="out_file", type=Path, default=None,
+                   metavar="OUT.mcap", help="the recording (instead of the positional OUT)")
     p.add_argument("--raw", action="store_true", help="raw frames only, no decoded channels")
     p.add_argument("--dbc", type=Path, default=None, help="DBC to decode with and attach")
     p.add_argument("--vehicle-id", default="", help="stored in the recording's metadata")
@@ -100,6 +103,11 @@ def _record(args: argparse.Namespace) -> int:
     from replay.mcap.can_plugin import default_dbc
     from replay.mcap.recorder import Recorder
 
+    if (args.out is None) == (args.out_file is None):
+        raise ConfigError("name the output once: OUT.mcap or -f/--file OUT.mcap"
+                          + ("" if args.out is None else
+                             f" (got both {args.out} and {args.out_file})"))
+    args.out = args.out or args.out_file
     decoder = None
     dbc = args.dbc
     if not args.raw:
