@@ -60,6 +60,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="plan in a thread of this process instead of a planner process "
                    "(debugging; planning then delays the 10 ms sender by the GIL)")
     p.add_argument("--status-interval", type=float, default=1.0, help="status log period [s]")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the recording's channels live to Foxglove on "
+                        "ws://127.0.0.1:PORT (default 8765; needs the [live] extra)")
     add_bus_arguments(p)
     p.set_defaults(func=run_gateway)
 
@@ -119,6 +122,17 @@ def run_gateway(args: argparse.Namespace) -> int:
                 "planner": config.planner.planner, "route": config.planner.route,
                 "passive": "; ".join(reasons)}
             recorder = open_recorder(config, meta)
+        live_url = None
+        if args.foxglove is not None:
+            from gateway.service.live_view import LiveRecorder, LiveView
+
+            try:
+                view = LiveView(args.foxglove)
+            except BaseException:
+                if recorder is not None:
+                    recorder.close()
+                raise
+            recorder, live_url = LiveRecorder(recorder, view), view.url
         bus = _open_with_retry(config, stop)
         if bus is None:
             if recorder is not None:
@@ -127,9 +141,9 @@ def run_gateway(args: argparse.Namespace) -> int:
         if reasons:
             log.warning("PASSIVE (decode and record only, no TSC1 will be sent): %s",
                         "; ".join(reasons))
-        recording = (None if recorder is None
-                     else str(getattr(recorder, "path", config.recording.path)))
-        print("\n".join(start_lines(config, core, reasons, recording)), flush=True)
+        recording = (str(getattr(recorder, "path", config.recording.path))
+                     if config.recording.path else None)
+        print("\n".join(start_lines(config, core, reasons, recording, live_url)), flush=True)
         proc = None
         if not reasons and config.runtime.planner_process and not args.planner_in_thread:
             from gateway.service.planner_process import PlannerProcess, planner_spec

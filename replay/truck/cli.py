@@ -76,6 +76,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     mode.add_argument("--fast", action="store_true", help="simulated time (default)")
     mode.add_argument("--realtime", action="store_true", help="wall-clock time, own process")
     p.add_argument("--record", type=Path, default=None, help="record the bus to OUT.mcap")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the decoded J1939 channels live to Foxglove on "
+                        "ws://127.0.0.1:PORT (default 8765; needs the [live] extra)")
     p.add_argument(
         "--dt",
         type=float,
@@ -304,7 +307,19 @@ class _TopGearStats:
         }
 
 
-def _open_sink(path: Path | None, meta: dict[str, Any], live: bool) -> Any:
+def _open_sink(path: Path | None, meta: dict[str, Any], live: bool,
+               foxglove: int | None = None) -> Any:
+    sink = _open_file_sink(path, meta, live)
+    if foxglove is None:
+        return sink
+    from gateway.service.live_view import LiveRecorder, LiveView
+
+    view = LiveView(foxglove)
+    print(f"npc sim: Foxglove live view on {view.url}", flush=True)
+    return LiveRecorder(sink, view, decode_frames=True)
+
+
+def _open_file_sink(path: Path | None, meta: dict[str, Any], live: bool) -> Any:
     if path is None:
         return None
     if live:
@@ -345,7 +360,7 @@ def _run_fast(
             while monitor.recv(0.0) is not None:
                 seen += 1
 
-    sink = _open_sink(args.record, meta, live=False)
+    sink = _open_sink(args.record, meta, live=False, foxglove=args.foxglove)
     try:
         result = run_simulated(
             rig, bus, distance_m=distance, sink=sink, on_tick=on_tick, tick_s=tick
@@ -379,7 +394,7 @@ def _run_realtime(
 
     old = signal.signal(signal.SIGTERM, on_signal)
     bus = open_bus_from_args(args)
-    sink = _open_sink(args.record, meta, live=True)
+    sink = _open_sink(args.record, meta, live=True, foxglove=args.foxglove)
 
     def should_stop() -> bool:
         stats(rig.t)
