@@ -23,7 +23,7 @@ EEC1, LFE1, ETC2 = "/j1939/EEC1", "/j1939/LFE1", "/j1939/ETC2"
 # every (topic, field) the layout reads: the test checks each against what is recorded
 PATHS: dict[str, tuple[str, ...]] = {
     TOPIC_PLAN: ("s", "v", "compute_s"),
-    TOPIC_STATUS: ("v_mps", "v_ref_mps", "request_torque_pct", "torque_pct",
+    TOPIC_STATUS: ("v_mps", "v_ref_mps", "request_torque_pct",
                    "fuel_rate_lph", "state", "why_not", "plan_max_ms"),
     TOPIC_SUPERVISOR: ("to",),  # and the whole message (reason, detail) in a panel
     EEC1: ("ActualEnginePercentTorque",),

@@ -13,8 +13,8 @@ import pytest
 pytest.importorskip("foxglove", reason="the [live] extra (foxglove-sdk) is not installed")
 pytest.importorskip("websockets", reason="the test extra (websockets) is not installed")
 
-from gateway.service.core import SCHEMAS, TOPIC_PLAN, TOPIC_STATUS  # noqa: E402
-from gateway.service.live_view import LiveRecorder, LiveView, receive  # noqa: E402
+from gateway.service.core import SCHEMAS, TOPIC_PLAN, TOPIC_STATUS
+from gateway.service.live_view import LiveRecorder, LiveView, receive
 
 
 class _Rec:
