@@ -10,6 +10,12 @@ on the bus checks every frame's counter and checksum.
 Figures: period mean/p50/p99/max error against 10 ms (from the send times), deadline
 lateness p99, missed slots, counter and checksum faults at the receiver, planning
 steps completed meanwhile.
+
+``--foxglove [PORT]``: in the same run, after those figures, the sender sends as long
+again with the Foxglove live view serving (``gateway.service.live_view``) and a real
+WebSocket client, in a process of its own as the Foxglove app is, subscribed to every
+channel; the second set of figures is prefixed ``foxglove_``, with the messages the
+client received.
 """
 
 from __future__ import annotations
@@ -25,6 +31,8 @@ import numpy as np
 
 from gateway.service.runtime import PERIOD_S, RT_PRIORITY, SWITCH_INTERVAL_S, Tsc1Sender
 
+PLAN_EVERY = 10  # --foxglove: a plan message per this many steps (npc run: one per 50 m)
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=5.0, help="how long to send [s]")
@@ -36,6 +44,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--in-thread", action="store_true",
                         help="plan in a thread of the sender's process (shows what the GIL "
                         "does to the slot) instead of a planner process like npc run")
+    parser.add_argument("--foxglove", type=int, nargs="?", const=0, default=None,
+                        metavar="PORT",
+                        help="then send as long again with the live view on 127.0.0.1:PORT "
+                        "(default: a free port) and a Foxglove client process subscribed "
+                        "to every channel; prints both figure sets (needs the [live] extra)")
 
 
 def _planner_load(candidates: int, model: str | None) -> tuple[Any, str]:
@@ -108,16 +121,123 @@ def _process_load(candidates: int, model: str | None) -> tuple[Any, str, Any]:
     return step, f"{name} in a planner process", proc
 
 
+class _LivePhase:
+    """``--foxglove``: the live view and a client process subscribed to every channel,
+    fed as ``npc run`` feeds it (and more): every received TSC1 frame decoded, a status
+    message every 100 ms (``npc run``: 1 s) and a plan every ``PLAN_EVERY`` planning steps
+    (about 2 a second; ``npc run``: one per 50 m, about every 2 s)."""
+
+    def __init__(self, port: int) -> None:
+        import subprocess
+        import sys
+
+        from gateway.j1939.decode import FrameDecoder
+        from gateway.service.live_view import LiveRecorder, LiveView
+
+        self.view = LiveView(port)
+        self.tee = LiveRecorder(None, self.view)
+        self.decoder = FrameDecoder()
+        self.stop = threading.Event()
+        self._status = threading.Thread(target=self._status_loop, daemon=True)
+        self._status.start()
+        self.client = subprocess.Popen(
+            [sys.executable, "-m", "gateway.service.live_view", self.view.url],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        line = self.client.stdout.readline() if self.client.stdout else ""
+        if line.strip() != "receiving":
+            self.close()
+            raise RuntimeError(f"the Foxglove client got no message from {self.view.url}")
+
+    def _status_loop(self) -> None:
+        from gateway.service.core import SCHEMAS, TOPIC_STATUS
+
+        name, schema = SCHEMAS[TOPIC_STATUS]
+        k = 0
+        while not self.stop.wait(0.1):
+            k += 1
+            self.tee.write_json(TOPIC_STATUS, name, schema,
+                                {"t": 0.1 * k, "state": "engaged", "tsc1_rate": 100.0},
+                                round(0.1 * k * 1e9))
+
+    def frame(self, msg: Any) -> None:
+        dm = self.decoder.decode_message(msg)
+        if dm is not None:
+            self.tee.write_decoded(dm)
+
+    def plan(self, k: int) -> None:
+        from gateway.service.core import SCHEMAS, TOPIC_PLAN
+
+        name, schema = SCHEMAS[TOPIC_PLAN]
+        s = [50.0 * i for i in range(150)]
+        self.tee.write_json(TOPIC_PLAN, name, schema,
+                            {"t": float(k), "s": s, "v": [22.0] * 150, "compute_s": 0.1},
+                            k * 1_000_000_000)
+
+    def close(self) -> dict[str, Any]:
+        """Stop feeding, close the client (its message counts) and the server."""
+        import json
+
+        self.stop.set()
+        self._status.join(5.0)
+        out, _ = self.client.communicate(timeout=30.0)
+        lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+        counts: dict[str, int] = json.loads(lines[-1]) if lines else {}
+        published, dropped = self.view.published, self.view.dropped
+        self.tee.close()
+        return {"client_messages": sum(counts.values()), "client_topics": len(counts),
+                "published": published, "dropped": dropped}
+
+
 def run(args: argparse.Namespace) -> dict[str, float | int | str]:
+    """One run: the sender without a client, then (``--foxglove``) with one connected."""
     import sys
 
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    proc = None
+    step, load_name = None, "none"
+    if not args.no_load:
+        if args.in_thread:
+            step, load_name = _planner_load(args.candidates, args.model)
+            load_name += " in a thread"
+        else:
+            step, load_name, proc = _process_load(args.candidates, args.model)
+        step()  # warm-up outside the measurement
+    try:
+        out = _measure(args, step, None)
+        out["planner_load"] = load_name
+        if args.foxglove is not None:
+            live = _LivePhase(args.foxglove)
+            try:
+                with_client = _measure(args, step, live)
+            finally:
+                client = live.close()
+            out.update({f"foxglove_{k}": v for k, v in with_client.items()})
+            out.update({f"foxglove_{k}": v for k, v in client.items()})
+    finally:
+        if proc is not None:
+            proc.close()
+    print(f"TSC1 sender: {out['frames']} frames, period {out['period_mean_ms']:.4f} ms, "
+          f"p99 error {out['period_p99_err_ms']:.3f} ms (max {out['period_max_err_ms']:.3f}), "
+          f"{out['missed_slots']} missed; planner ran {out['planner_steps']} steps "
+          f"({load_name})")
+    if args.foxglove is not None:
+        print(f"with a Foxglove client: {out['foxglove_frames']} frames, period "
+              f"{out['foxglove_period_mean_ms']:.4f} ms, p99 error "
+              f"{out['foxglove_period_p99_err_ms']:.3f} ms (max "
+              f"{out['foxglove_period_max_err_ms']:.3f}), {out['foxglove_missed_slots']} "
+              f"missed; the client received {out['foxglove_client_messages']} messages")
+    return out
+
+
+def _measure(args: argparse.Namespace, step: Any, live: _LivePhase | None
+             ) -> dict[str, float | int | str]:
+    """Send for ``args.seconds`` (planning meanwhile when ``step``); the sender's figures."""
     import can
 
     from gateway.j1939.tsc1 import Tsc1Counter, checksum_status, encode_tsc1
     from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
     from gateway.service.bus import open_bus
 
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
     channel = f"npc-bench-tsc1-{uuid.uuid4().hex[:8]}"
     tx_bus = open_bus("virtual", channel)
     rx_bus = open_bus("virtual", channel)
@@ -126,7 +246,6 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
     late: list[float] = []
     stop = threading.Event()
     steps = 0
-    load_name = "none"
 
     def next_frame(deadline: float) -> tuple[int, bytes]:
         torque = 30.0 + 5.0 * np.sin(deadline)
@@ -156,23 +275,20 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
             if last is not None and c != (last + 1) % 8:
                 faults["counter"] += 1
             last = c
+            if live is not None:
+                live.frame(m)
 
-    def load(step: Any) -> None:
+    def load() -> None:
         nonlocal steps
         while not stop.is_set():
             step()
             steps += 1
+            if live is not None and steps % PLAN_EVERY == 0:
+                live.plan(steps)
 
     threads = [threading.Thread(target=receive, daemon=True)]
-    proc = None
-    if not args.no_load:
-        if args.in_thread:
-            step, load_name = _planner_load(args.candidates, args.model)
-            load_name += " in a thread"
-        else:
-            step, load_name, proc = _process_load(args.candidates, args.model)
-        step()  # warm-up outside the measurement
-        threads.append(threading.Thread(target=load, args=(step,), daemon=True))
+    if step is not None:
+        threads.append(threading.Thread(target=load, daemon=True))
     for th in threads:
         th.start()
     sender = Tsc1Sender(next_frame, send, time.monotonic, on_slot=on_slot,
@@ -184,15 +300,13 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
     stop.set()
     for th in threads:
         th.join(30.0)
-    if proc is not None:
-        proc.close()
     tx_bus.shutdown()
     rx_bus.shutdown()
     t = np.asarray(sends)
     periods = np.diff(t) if t.size > 1 else np.zeros(1)
     err = np.abs(periods - PERIOD_S)
     lat = np.asarray(late) if late else np.zeros(1)
-    out: dict[str, float | int | str] = {
+    return {
         "frames": int(t.size),
         "period_mean_ms": float(periods.mean() * 1e3),
         "period_p50_err_ms": float(np.percentile(err, 50) * 1e3),
@@ -205,10 +319,5 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         "rx_counter_faults": faults["counter"],
         "planner_steps": steps,
         "planner_steps_per_s": steps / args.seconds,
-        "planner_load": load_name,
         "sender_realtime": int(sender.realtime),
     }
-    print(f"TSC1 sender: {out['frames']} frames, period {out['period_mean_ms']:.4f} ms, "
-          f"p99 error {out['period_p99_err_ms']:.3f} ms (max {out['period_max_err_ms']:.3f}), "
-          f"{out['missed_slots']} missed; planner ran {steps} steps ({load_name})")
-    return out

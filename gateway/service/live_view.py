@@ -11,8 +11,8 @@ own encodes and logs them, so the 10 ms sender's thread only ever forwards raw f
 the recorder. :class:`LiveRecorder` puts it in front of the recorder (or of none), which
 is how ``npc run`` and ``npc sim`` hand it to their loops.
 
-:func:`receive` is a minimal client of the protocol (``websockets``, the test extra),
-for the tests and ``npc bench tsc1 --foxglove``.
+:func:`receive` is a minimal client of the protocol (``websockets``, in the test and
+``[live]`` extras), for the tests and ``npc bench tsc1 --foxglove``.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import queue
 import struct
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 log = logging.getLogger(__name__)
@@ -187,9 +188,11 @@ class LiveRecorder:
 
 
 def receive(url: str, topics: set[str], timeout_s: float = 10.0,
-            stop: threading.Event | None = None) -> dict[str, list[dict[str, Any]]]:
+            stop: threading.Event | None = None,
+            on_first: Callable[[], None] | None = None) -> dict[str, list[dict[str, Any]]]:
     """Connect to a Foxglove server, subscribe to every advertised channel and collect
-    messages until each of ``topics`` has one (or ``timeout_s``, or ``stop``)."""
+    messages until each of ``topics`` has one (or ``timeout_s``, or ``stop``; an empty
+    ``topics`` collects until then). ``on_first`` is called once, at the first message."""
     from websockets.sync.client import connect
 
     got: dict[str, list[dict[str, Any]]] = {}
@@ -212,4 +215,36 @@ def receive(url: str, topics: set[str], timeout_s: float = 10.0,
             elif raw[:1] == b"\x01":  # message data: sub id, log time, payload
                 sub, _t = struct.unpack_from("<IQ", raw, 1)
                 got.setdefault(by_sub.get(sub, str(sub)), []).append(json.loads(raw[13:]))
+                if on_first is not None:
+                    on_first()
+                    on_first = None
     return got
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m gateway.service.live_view URL``: a client in a process of its own (as
+    the Foxglove app is), for ``npc bench tsc1 --foxglove``. Prints ``receiving`` at the
+    first message, collects until stdin closes (or ``--seconds``), then prints one JSON
+    line: messages received per topic."""
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m gateway.service.live_view")
+    p.add_argument("url")
+    p.add_argument("--seconds", type=float, default=60.0)
+    args = p.parse_args(argv)
+    stop = threading.Event()
+
+    def wait_eof() -> None:
+        sys.stdin.read()
+        stop.set()
+
+    threading.Thread(target=wait_eof, daemon=True).start()
+    got = receive(args.url, set(), args.seconds, stop,
+                  on_first=lambda: print("receiving", flush=True))
+    print(json.dumps({topic: len(msgs) for topic, msgs in sorted(got.items())}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

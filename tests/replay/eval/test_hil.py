@@ -18,12 +18,8 @@ from __future__ import annotations
 
 import itertools
 import os
-import random
 import signal
 import socket
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
@@ -34,80 +30,14 @@ from gateway.j1939 import pgns
 from gateway.j1939.ids import build_id, pgn_of
 from gateway.j1939.tsc1 import checksum_status, decode_tsc1, encode_tsc1
 from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
-from gateway.plan.predict import default_model_dir
 from replay.eval.closed_loop import write_route_csv_rows
 from replay.truck.scenarios import demo_route
+from tests.hil_procs import Proc, bus_args, npc, open_udp, predictor_args, truck
 
 pytestmark = pytest.mark.timeout(240)
 
-ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 CAB, FOREIGN = 0x31, 0x2A
 EEC1_ID = build_id(3, pgns.EEC1, 0x00)
-
-
-def _bus_args() -> list[str]:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("", 0))
-        port = s.getsockname()[1]
-    group = f"239.74.{random.randint(1, 250)}.{random.randint(1, 250)}"
-    return ["-i", "udp_multicast", "-c", group, "--bus-kwargs", f"port={port}"]
-
-
-def _open(bus_args: list[str]) -> can.BusABC:
-    group, port = bus_args[3], int(bus_args[5].split("=")[1])
-    return can.Bus(interface="udp_multicast", channel=group, port=port,
-                   receive_own_messages=False)
-
-
-class Proc:
-    """A child process whose output is collected line by line (with arrival times)."""
-
-    def __init__(self, argv: list[str]) -> None:
-        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  text=True, env=ENV)
-        self.lines: list[tuple[float, str]] = []
-        self._th = threading.Thread(target=self._read, daemon=True)
-        self._th.start()
-
-    def _read(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self.lines.append((time.monotonic(), line.rstrip()))
-
-    def wait_for(self, text: str, timeout: float, after: float = 0.0) -> float:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for t, line in list(self.lines):
-                if t >= after and text in line:
-                    return t
-            if self.p.poll() is not None and not self._th.is_alive():
-                break
-            time.sleep(0.05)
-        raise AssertionError(f"{text!r} not seen within {timeout} s; last lines:\n"
-                             + "\n".join(x for _, x in self.lines[-15:]))
-
-    def text(self) -> str:
-        return "\n".join(x for _, x in self.lines)
-
-    def stop(self) -> None:
-        if self.p.poll() is None:
-            self.p.kill()
-        self.p.wait(10)
-
-
-def npc(*args: str) -> list[str]:
-    return [sys.executable, "-m", "gateway", *args]
-
-
-def truck(bus: list[str]) -> Proc:
-    return Proc(npc("sim", "--realtime", "--road", "demo", "--distance", "9000",
-                    "--set-speed", "79.2", *bus))
-
-
-def predictor_args() -> list[str]:
-    if (default_model_dir() / "step.onnx").is_file():
-        return []
-    return ["--set", 'planner.predictor="test-double"']
 
 
 def _every(bus: can.BusABC, seconds: float, period: float, make) -> None:
@@ -125,11 +55,11 @@ def drive(tmp_path_factory):
     d = tmp_path_factory.mktemp("hil")
     route = d / "route.csv"
     route.write_text(write_route_csv_rows(demo_route()))
-    bus = _bus_args()
+    bus = bus_args()
     rec = d / "gateway.mcap"
     gw = Proc(npc("-v", "run", "--route", str(route), "--record", str(rec),
                   "--target-speed", "22.0", *predictor_args(), *bus))
-    inject = _open(bus)
+    inject = open_udp(bus)
     marks: dict[str, float] = {}
     trucks = []
     try:
@@ -281,7 +211,7 @@ def test_corrupt_model_at_start_runs_passive(tmp_path):
     route = tmp_path / "route.csv"
     route.write_text(write_route_csv_rows(demo_route()))
     rec_path = tmp_path / "passive.mcap"
-    bus = _bus_args()
+    bus = bus_args()
     gw = Proc(npc("run", "--model", str(model), "--route", str(route), "--record",
                   str(rec_path), *bus))
     try:
