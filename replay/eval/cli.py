@@ -167,6 +167,10 @@ def _register_demo(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
                    help="onnx = the shipped model (default); test-double = a physics "
                    "stand-in to exercise the loop when no model is shipped (not NPC)")
     p.add_argument("--json", action="store_true", help="summary JSON as the last line")
+    from replay.mcap.start_time import add_argument as add_start_time_argument
+
+    add_start_time_argument(p, "the simulated drives' recordings (with --realtime: cc.mcap; "
+                            "npc.mcap is the gateway's, on its own clock)")
     p.set_defaults(func=run_demo_command)
 
 
@@ -176,7 +180,7 @@ def run_demo_command(args: argparse.Namespace) -> int:
     from replay.eval.demo import format_comparison, run_demo
 
     res = run_demo(args.out, distance=args.distance, realtime=args.realtime,
-                   predictor=args.predictor)
+                   predictor=args.predictor, start_time_ns=args.start_time)
     print(format_comparison(res))
     print(f"wrote {args.out}/npc.mcap, cc.mcap, summary.json, comparison.png")
     if args.json:

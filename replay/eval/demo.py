@@ -89,7 +89,8 @@ def _recording_meta(kind: str, label: str, distance: float) -> dict[str, str]:
             "distance_m": str(distance), "mass_kg": str(MASS_KG)}
 
 
-def run_fast(out: Path, distance: float, predictor_kind: str) -> dict[str, Any]:
+def run_fast(out: Path, distance: float, predictor_kind: str,
+             start_time_ns: int = 0) -> dict[str, Any]:
     from gateway.j1939.pgn_table import DEFAULT_DBC
     from gateway.service.core import GatewayCore
     from replay.eval.closed_loop import route_from_road, run_closed_loop
@@ -103,19 +104,20 @@ def run_fast(out: Path, distance: float, predictor_kind: str) -> dict[str, Any]:
     core = GatewayCore(config, predictor, route_from_road(road))
     w = RecordingWriter.create(out / "npc.mcap", metadata=_recording_meta("npc", label,
                                                                           distance),
-                               dbc_path=DEFAULT_DBC)
+                               dbc_path=DEFAULT_DBC, start_time_ns=start_time_ns)
     try:
         npc = run_closed_loop(_rig(params, road, TARGET_MPS), core, distance_m=distance,
                               sink=w)
     finally:
         w.close()
-    cc, cc_series = run_cc(out, distance, label)
+    cc, cc_series = run_cc(out, distance, label, start_time_ns)
     s_npc = npc.summary()
     s_npc.update({"predictor": label, "events": len(npc.events)})
     return {"npc": s_npc, "cc": cc, "_series": {"npc": npc.series.arrays(), "cc": cc_series}}
 
 
-def run_cc(out: Path, distance: float, label: str) -> tuple[dict[str, Any], dict[str, Any]]:
+def run_cc(out: Path, distance: float, label: str,
+           start_time_ns: int = 0) -> tuple[dict[str, Any], dict[str, Any]]:
     from gateway.j1939.pgn_table import DEFAULT_DBC
     from replay.eval.closed_loop import run_closed_loop
     from replay.mcap.writer import RecordingWriter
@@ -124,7 +126,7 @@ def run_cc(out: Path, distance: float, label: str) -> tuple[dict[str, Any], dict
     road = demo_route()
     w = RecordingWriter.create(out / "cc.mcap", metadata=_recording_meta("cc", "none",
                                                                          distance),
-                               dbc_path=DEFAULT_DBC)
+                               dbc_path=DEFAULT_DBC, start_time_ns=start_time_ns)
     try:
         cc = run_closed_loop(_rig(_truck(), road, TARGET_MPS), None, distance_m=distance,
                              sink=w, record_decoded=False)
@@ -159,7 +161,8 @@ def npc_command() -> list[str]:
     return [sys.executable, "-m", "gateway"]
 
 
-def run_realtime(out: Path, distance: float, predictor_kind: str) -> dict[str, Any]:
+def run_realtime(out: Path, distance: float, predictor_kind: str,
+                 start_time_ns: int = 0) -> dict[str, Any]:
     from replay.truck.scenarios import demo_route
 
     if predictor_kind != "test-double":
@@ -196,7 +199,7 @@ def run_realtime(out: Path, distance: float, predictor_kind: str) -> dict[str, A
                                  "mean_speed_mps")}
     npc.update({"predictor": label, "mode": "realtime, separate processes over udp_multicast",
                 "gateway_exit_code": gw.returncode, "tsc1": check_tsc1(out / "npc.mcap")})
-    cc, cc_series = run_cc(out, distance, label)
+    cc, cc_series = run_cc(out, distance, label, start_time_ns)
     return {"npc": npc, "cc": cc,
             "_series": {"npc": series_from_recording(out / "npc.mcap"), "cc": cc_series}}
 
@@ -303,12 +306,12 @@ def compare(npc: dict[str, Any], cc: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_demo(out: Path, *, distance: float = 10_000.0, realtime: bool = False,
-             predictor: str = "onnx") -> dict[str, Any]:
+             predictor: str = "onnx", start_time_ns: int = 0) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     if not 500.0 <= distance <= 10_000.0:
         raise NpcError(f"--distance must be 500..10000 m (the demo route is 10 km), "
                        f"got {distance}")
-    res = (run_realtime if realtime else run_fast)(out, distance, predictor)
+    res = (run_realtime if realtime else run_fast)(out, distance, predictor, start_time_ns)
     series = res.pop("_series")
     res["comparison"] = compare(res["npc"], res["cc"])
     res["route"] = {"name": "demo", "distance_m": distance, "truck": "default 40 t",

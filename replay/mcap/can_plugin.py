@@ -50,7 +50,8 @@ class McapWriter(BinaryIOMessageWriter):
 
     Keyword options (also settable from ``python -m can.logger`` as ``--decode=false``):
     ``decode`` (default True), ``dbc`` (path), ``channel`` (name used when a message has
-    none, default ``can0``), ``vehicle_id``, ``bus``, ``bitrate``, ``chunk_size``.
+    none, default ``can0``), ``vehicle_id``, ``bus``, ``bitrate``, ``chunk_size``,
+    ``start_time_ns`` (a time base for relative timestamps: ``replay.mcap.start_time``).
     """
 
     def __init__(self, file: str | Path | BinaryIO, append: bool = False, **kwargs: Any) -> None:
@@ -77,6 +78,7 @@ class McapWriter(BinaryIOMessageWriter):
                 dbc_path=dbc_path,
                 default_channel=str(kwargs.pop("channel", ms.DEFAULT_CHANNEL)),
                 chunk_size=int(kwargs.pop("chunk_size", 256 * 1024)),
+                start_time_ns=int(kwargs.pop("start_time_ns", 0)),
             )
         except BaseException:
             self.file.close()

@@ -12,6 +12,7 @@ from pathlib import Path
 from types import FrameType
 
 from gateway.errors import ConfigError
+from replay.mcap.start_time import add_argument as add_start_time_argument
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -64,6 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--raw", action="store_true", help=".mcap output without decoded channels")
     p.add_argument("--vehicle-id", default="", help="stored in .mcap metadata")
     p.add_argument("--bitrate", type=int, default=None, help="bus bitrate for .mcap metadata")
+    add_start_time_argument(p, "a log with relative timestamps written to .mcap")
     p.set_defaults(func=_convert)
 
     p = sub.add_parser("info", help="summarise an MCAP recording (channels, load, damage)")
@@ -197,7 +199,8 @@ def _convert(args: argparse.Namespace) -> int:
     from replay.mcap.convert import convert
 
     stats = convert(
-        args.src, args.dst, raw=args.raw, vehicle_id=args.vehicle_id, bitrate=args.bitrate
+        args.src, args.dst, raw=args.raw, vehicle_id=args.vehicle_id, bitrate=args.bitrate,
+        start_time_ns=args.start_time,
     )
     span = (stats.last_t or 0.0) - (stats.first_t or 0.0)
     print(f"converted {stats.frames} frames ({span:.3f} s) from {args.src} to {args.dst}")

@@ -4,10 +4,16 @@ Input: anything ``gateway.service.logs.read_log`` reads (candump ``can0 123#...`
 form ``(t) can0 123 [8] ..`` of the shared logs, .asc, .blf, .csv, .trc, .mcap).
 Output: by suffix through ``can.Logger`` (.log candump, .asc, .blf, .csv, .trc, .mcap with
 decoded J1939 channels unless ``raw``). Timestamps and order are kept frame for frame.
+
+``start_time_ns`` (``npc convert --start-time``): a log with relative timestamps (its first
+before 1990, ``replay.mcap.start_time.RELATIVE_BEFORE_S``) written to .mcap gets that time
+base, so Foxglove shows a date, not 1970; reading the .mcap back gives the relative times
+again. Logs with absolute timestamps, and the other output formats, are written as read.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +21,7 @@ import can
 
 from gateway.errors import ConfigError, InputFormatError, RecordingError
 from replay.mcap.replay import replay_frames
+from replay.mcap.start_time import RELATIVE_BEFORE_S
 
 WRITE_SUFFIXES = (".mcap", ".log", ".asc", ".blf", ".csv", ".trc")
 
@@ -33,6 +40,7 @@ def convert(
     raw: bool = False,
     vehicle_id: str = "",
     bitrate: int | None = None,
+    start_time_ns: int = 0,
 ) -> ConvertStats:
     src, dst = Path(src), Path(dst)
     if not src.is_file():
@@ -49,13 +57,18 @@ def convert(
         kwargs = {"decode": not raw, "vehicle_id": vehicle_id, "bus": f"converted from {src.name}"}
         if bitrate:
             kwargs["bitrate"] = bitrate
+    frames = replay_frames(src)
+    first = next(frames, None)
+    if (suffix == ".mcap" and start_time_ns and first is not None
+            and first.timestamp < RELATIVE_BEFORE_S):
+        kwargs["start_time_ns"] = start_time_ns
     try:
         writer = can.Logger(dst, **kwargs)
     except OSError as exc:
         raise RecordingError(f"cannot write {dst}: {exc.strerror or exc}") from exc
     stats = ConvertStats()
     try:
-        for msg in replay_frames(src):
+        for msg in itertools.chain(() if first is None else (first,), frames):
             if stats.first_t is None:
                 stats.first_t = msg.timestamp
             stats.last_t = msg.timestamp

@@ -20,6 +20,7 @@ from typing import BinaryIO, NamedTuple
 from gateway.errors import RecordingError
 from replay.mcap import schema as ms
 from replay.mcap.records import ChannelRec, ScanResult, scan
+from replay.mcap.start_time import TIME_METADATA
 
 
 class Frame(NamedTuple):
@@ -32,6 +33,16 @@ class Frame(NamedTuple):
     is_rx: bool
     channel: str
     fields: dict  # the full JSON object (flags, dlc, ...)
+
+
+def _time_base(result: ScanResult) -> int:
+    for m in result.metadata:
+        if m.name == TIME_METADATA:
+            try:
+                return max(0, int(m.values.get("start_time_ns", "0")))
+            except ValueError:  # a bad record costs the base, not the recording
+                return 0
+    return 0
 
 
 class McapRecording:
@@ -54,6 +65,7 @@ class McapRecording:
         else:
             self._buf = source.read()
         self.scan_result = ScanResult()
+        self.time_base_ns = 0  # set by the first message read (replay.mcap.start_time)
 
     def close(self) -> None:
         buf, self._buf = self._buf, b""
@@ -84,13 +96,19 @@ class McapRecording:
     def raw_messages(
         self, *, strict: bool = True, resync: bool = False
     ) -> Iterator[tuple[ChannelRec, int, bytes]]:
-        """(channel, log_time ns, data) for every intact message, in file order."""
+        """(channel, log_time ns, data) for every intact message, in file order.
+
+        A recording on simulated time (``npc.time`` metadata, written before any message)
+        gives its own times: the file's log times less ``time_base_ns``."""
         result = self.scan_result = ScanResult()
         channels = result.channels
         count = 0
+        base = -1
         for cid, log_time, data in scan(self._buf, result, resync=resync):
+            if base < 0:
+                base = self.time_base_ns = _time_base(result)
             count += 1
-            yield channels[cid], log_time, data
+            yield channels[cid], log_time - base, data
         if strict:
             self.raise_for_damage(count)
 

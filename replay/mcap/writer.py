@@ -22,6 +22,8 @@ import can
 from gateway import __version__
 from replay.mcap import schema as ms
 from replay.mcap.records import McapFileWriter
+from replay.mcap.start_time import TIME_METADATA
+from replay.mcap.start_time import metadata as time_metadata
 
 if TYPE_CHECKING:
     from gateway.j1939.decode import DecodedMessage
@@ -68,7 +70,10 @@ class RecordingWriter:
         default_channel: str = ms.DEFAULT_CHANNEL,
         chunk_size: int = 256 * 1024,
         owns_stream: bool = False,
+        start_time_ns: int = 0,
     ) -> None:
+        """``start_time_ns``: the time base of a recording on simulated time (every log
+        time is base + the message's own time; ``replay.mcap.start_time``)."""
         self._stream = stream
         self._owns_stream = owns_stream
         self._file = McapFileWriter(stream, chunk_size=chunk_size, library=LIBRARY)
@@ -91,6 +96,9 @@ class RecordingWriter:
         self.json_messages = 0
         self.clamped_timestamps = 0
         self._closed = False
+        self.start_time_ns = int(start_time_ns)
+        if self.start_time_ns:  # before any message: readers need it from the start
+            self._file.add_metadata(TIME_METADATA, time_metadata(self.start_time_ns))
         meta = dict(metadata or {})
         if self._dbc_path is not None:
             data = self._dbc_path.read_bytes()
@@ -153,8 +161,8 @@ class RecordingWriter:
     def _log_time(self, timestamp: float) -> int:
         if timestamp < 0:
             self.clamped_timestamps += 1
-            return 0
-        return ms.to_ns(timestamp)
+            return self.start_time_ns
+        return ms.to_ns(timestamp) + self.start_time_ns
 
     # -- frames ------------------------------------------------------------------------
     def write_frame(self, msg: can.Message, direction: str | None = None) -> None:
@@ -239,7 +247,8 @@ class RecordingWriter:
         cid = self._topic_ids.get(topic)
         if cid is None:
             cid = self._channel_id(topic, self._schema_id(schema_name, schema))
-        self._file.add_message(cid, max(0, int(log_time_ns)), encode_json(obj))
+        self._file.add_message(cid, max(0, int(log_time_ns)) + self.start_time_ns,
+                               encode_json(obj))
         self.json_messages += 1
 
     # -- records ---------------------------------------------------------------------------

@@ -76,6 +76,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     mode.add_argument("--fast", action="store_true", help="simulated time (default)")
     mode.add_argument("--realtime", action="store_true", help="wall-clock time, own process")
     p.add_argument("--record", type=Path, default=None, help="record the bus to OUT.mcap")
+    from replay.mcap.start_time import add_argument as add_start_time_argument
+
+    add_start_time_argument(p, "--fast's recording (simulated time)")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the decoded J1939 channels live to Foxglove on "
                         "ws://127.0.0.1:PORT (default 8765; needs the [live] extra)")
@@ -308,8 +311,8 @@ class _TopGearStats:
 
 
 def _open_sink(path: Path | None, meta: dict[str, Any], live: bool,
-               foxglove: int | None = None) -> Any:
-    sink = _open_file_sink(path, meta, live)
+               foxglove: int | None = None, start_time_ns: int = 0) -> Any:
+    sink = _open_file_sink(path, meta, live, start_time_ns)
     if foxglove is None:
         return sink
     from gateway.service.live_view import LiveRecorder, LiveView
@@ -319,7 +322,8 @@ def _open_sink(path: Path | None, meta: dict[str, Any], live: bool,
     return LiveRecorder(sink, view, decode_frames=True)
 
 
-def _open_file_sink(path: Path | None, meta: dict[str, Any], live: bool) -> Any:
+def _open_file_sink(path: Path | None, meta: dict[str, Any], live: bool,
+                    start_time_ns: int = 0) -> Any:
     if path is None:
         return None
     if live:
@@ -330,7 +334,8 @@ def _open_file_sink(path: Path | None, meta: dict[str, Any], live: bool) -> Any:
     from replay.truck.ecus.frames import DBC_PATH
 
     return RecordingWriter.create(
-        path, metadata={k: str(v) for k, v in meta.items()}, dbc_path=DBC_PATH
+        path, metadata={k: str(v) for k, v in meta.items()}, dbc_path=DBC_PATH,
+        start_time_ns=start_time_ns,
     )
 
 
@@ -360,7 +365,8 @@ def _run_fast(
             while monitor.recv(0.0) is not None:
                 seen += 1
 
-    sink = _open_sink(args.record, meta, live=False, foxglove=args.foxglove)
+    sink = _open_sink(args.record, meta, live=False, foxglove=args.foxglove,
+                      start_time_ns=args.start_time)
     try:
         result = run_simulated(
             rig, bus, distance_m=distance, sink=sink, on_tick=on_tick, tick_s=tick

@@ -34,6 +34,16 @@ def test_demo_writes_recordings_summary_and_plot(tmp_path, capsys):
 
     rec = recorded_outputs(out / "npc.mcap")
     assert len(rec.plans) == summary["npc"]["plans"]
+    # simulated time: both recordings start at the default --start-time (not 1970)
+    from mcap.reader import make_reader
+
+    from replay.mcap.start_time import DEFAULT_START_TIME, parse_start_time
+
+    start = parse_start_time(DEFAULT_START_TIME)
+    for name in ("npc.mcap", "cc.mcap"):
+        with (out / name).open("rb") as fh:
+            first = make_reader(fh).get_summary().statistics.message_start_time
+        assert start <= first < start + 10**9, name
 
 
 @pytest.mark.skipif(HAVE_MODEL, reason="a shipped model exists")
