@@ -32,7 +32,14 @@ def sim_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
-def test_json_summary_and_frames_on_the_bus(capsys) -> None:
+def test_json_summary_and_frames_on_the_bus(capsys, monkeypatch) -> None:
+    import time
+
+    def no_pacing(seconds: float) -> None:
+        raise AssertionError(f"--fast slept {seconds} s: simulated time is never paced")
+
+    monkeypatch.setattr(time, "sleep", no_pacing)
+    monkeypatch.setattr("replay.truck.runners.run_realtime", no_pacing)  # the paced runner
     out = sim_json(capsys, "--road", "flat", "--distance", "3000", "--set-speed", "80")
     for k in KEYS:
         assert k in out
@@ -40,8 +47,11 @@ def test_json_summary_and_frames_on_the_bus(capsys) -> None:
     assert out["mean_speed_mps"] == pytest.approx(80 / 3.6, abs=0.5)
     assert 20 < out["fuel_l_per_100km"] < 40
     assert out["frames_on_bus"] == out["frames_sent"] > 100 * out["duration_s"]
-    # generous bound (the acceptance run measures >= 200x on a 10 km scenario)
-    assert out["realtime_factor"] > 40
+    # --fast runs on simulated time, as fast as the CPU allows: it never sleeps (above),
+    # and the factor it reports is simulated over wall time (how large depends on the
+    # machine: the acceptance run measures it, this test does not)
+    assert out["realtime_factor"] == pytest.approx(out["duration_s"] / out["wall_s"])
+    assert out["duration_s"] == pytest.approx(3000 / (80 / 3.6), rel=0.05)
 
 
 def test_deterministic_and_mass_matters(capsys) -> None:
