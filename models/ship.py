@@ -10,6 +10,12 @@ Equivalent to, per model::
     npc train --model KIND --data DATA --out WORK/KIND
     npc export WORK/KIND/model.pt --out OUT/KIND
     npc evaluate --models OUT --data DATA --json
+
+``--seeds S [S ...]``: the seed runs instead (``models.seeds``): every model per seed
+into ``OUT/seed-S/`` (the shipped ``OUT/<kind>/`` stay as they are), each seed's Table I
+and the mean and median over seeds in ``OUT/seeds.json``; one task per (seed, model) on
+``--executor local`` (``--jobs`` processes) or ``--executor ray [--ray-address ADDR]``.
+Each task gets the model's share of ``--budget``.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ import logging
 import time
 from pathlib import Path
 
-from models.config import TrainConfig, config_for
+from models.config import ModelConfig, TrainConfig, config_for
 from models.dataset import DatasetConfig, load_windows
 from models.evaluate import evaluate, format_table
 from models.export import export_path
@@ -44,8 +50,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--skip-train", action="store_true",
                     help="export and evaluate the checkpoints already in WORK/<kind>/model.pt")
+    ap.add_argument("--seeds", type=int, nargs="+", default=None, metavar="S",
+                    help="seed runs: every model per seed into OUT/seed-S/ (see above)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="seed runs at a time (local processes or a local Ray's CPUs)")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="torch threads per seed run (default: CPUs / --jobs); part of "
+                         "each run's spec, so results do not depend on the executor")
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="FIELD=VALUE",
+                    help="model config field, for every model whose config has it")
+    from replay.executors import add_executor_arguments
+
+    add_executor_arguments(ap)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.seeds is not None:
+        return _main_seeds(args)
     t0 = time.monotonic()
     ws = load_windows(args.data, DatasetConfig(stride=args.stride))
     log.info("data: %s", json.dumps(ws.summary()["splits"]))
@@ -54,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         limit = args.budget * SHARE[kind] / total_share
         if not args.skip_train:
             tcfg = TrainConfig(epochs=args.epochs, time_limit_s=limit)
-            train(kind, ws, args.work / kind, tcfg, config_for(kind),
+            train(kind, ws, args.work / kind, tcfg, _model_config(kind, args.overrides),
                   progress=not args.no_progress)
         export_path(args.work / kind / "model.pt", args.out / kind)
     results = evaluate(args.out, args.data)
@@ -77,6 +98,47 @@ def main(argv: list[str] | None = None) -> int:
               f"(digest {sp['digest']}); splits: {json.dumps(sp['splits'])}", ""]
     (args.out / "TRAINING.md").write_text("\n".join(lines))
     print(format_table(results))
+    return 0
+
+
+def _model_config(kind: str, overrides: list[str]) -> ModelConfig:
+    """``config_for(kind)`` with the ``--set`` fields its config has."""
+    from dataclasses import fields
+
+    from gateway.errors import ConfigError
+    from models.train import parse_overrides
+
+    have = {f.name for f in fields(config_for(kind))}
+    every = {f.name for k in SHARE for f in fields(config_for(k))}
+    for item in overrides:
+        if item.partition("=")[0] not in every:
+            raise ConfigError(f"--set {item!r}: no model config has that field")
+    return config_for(kind, **parse_overrides(
+        [i for i in overrides if i.partition("=")[0] in have], kind))
+
+
+def _main_seeds(args: argparse.Namespace) -> int:
+    import os
+
+    from gateway.errors import ConfigError
+    from models.seeds import run_seeds, seed_runs, tables
+    from replay.executors import spec_from_args
+
+    if set(args.models) != set(SHARE) or args.skip_train:
+        raise ConfigError("--seeds trains and evaluates every model (Table I per seed): "
+                          "no --models subset, no --skip-train")
+    spec = spec_from_args(args, args.jobs)
+    threads = args.threads or max(1, (os.cpu_count() or 1) // args.jobs)
+    load_windows(args.data, DatasetConfig(stride=args.stride))  # the cache, built once
+    total_share = sum(SHARE[k] for k in args.models)
+    limits = {k: args.budget * SHARE[k] / total_share for k in args.models}
+    models = {k: _model_config(k, args.overrides) for k in args.models}
+    runs = seed_runs(args.seeds, args.models, args.data, args.stride, args.work, args.out,
+                     TrainConfig(epochs=args.epochs, threads=threads), models, limits)
+    log.info("%d seed runs on %s", len(runs), spec.describe())
+    for r in run_seeds(runs, spec):
+        log.info("seed %d %s: %s", r["seed"], r["kind"], json.dumps(r))
+    print(tables(args.seeds, args.data, args.out)["text"])
     return 0
 
 
