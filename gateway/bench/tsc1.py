@@ -5,7 +5,8 @@ command -> ``encode_tsc1`` with counter and checksum) sends on a python-can ``vi
 bus for ``--seconds`` while a planner thread runs whole 50 m planning steps back to
 back (samplers, predictor over x^2 candidates, optimizer): the shipped ONNX model when
 it is present, else the physics test double (the result says which). A receiver node
-on the bus checks every frame's counter and checksum.
+on the bus checks every frame's counter and checksum and decodes it (as the gateway's
+receive thread does).
 
 Figures: period mean/p50/p99/max error against 10 ms (from the send times), deadline
 lateness p99, missed slots, counter and checksum faults at the receiver, planning
@@ -123,7 +124,8 @@ def _process_load(candidates: int, model: str | None) -> tuple[Any, str, Any]:
 
 class _LivePhase:
     """``--foxglove``: the live view and a client process subscribed to every channel,
-    fed as ``npc run`` feeds it (and more): every received TSC1 frame decoded, a status
+    fed as ``npc run`` feeds it (and more): every received frame's decoded message (the
+    receiver decodes in both runs, as the gateway's receive thread does), a status
     message every 100 ms (``npc run``: 1 s) and a plan every ``PLAN_EVERY`` planning steps
     (about 2 a second; ``npc run``: one per 50 m, about every 2 s)."""
 
@@ -131,12 +133,10 @@ class _LivePhase:
         import subprocess
         import sys
 
-        from gateway.j1939.decode import FrameDecoder
         from gateway.service.live_view import LiveRecorder, LiveView
 
         self.view = LiveView(port)
         self.tee = LiveRecorder(None, self.view)
-        self.decoder = FrameDecoder()
         self.stop = threading.Event()
         self._status = threading.Thread(target=self._status_loop, daemon=True)
         self._status.start()
@@ -159,10 +159,8 @@ class _LivePhase:
                                 {"t": 0.1 * k, "state": "engaged", "tsc1_rate": 100.0},
                                 round(0.1 * k * 1e9))
 
-    def frame(self, msg: Any) -> None:
-        dm = self.decoder.decode_message(msg)
-        if dm is not None:
-            self.tee.write_decoded(dm)
+    def decoded(self, dm: Any) -> None:
+        self.tee.write_decoded(dm)
 
     def plan(self, k: int) -> None:
         from gateway.service.core import SCHEMAS, TOPIC_PLAN
@@ -234,6 +232,7 @@ def _measure(args: argparse.Namespace, step: Any, live: _LivePhase | None
     """Send for ``args.seconds`` (planning meanwhile when ``step``); the sender's figures."""
     import can
 
+    from gateway.j1939.decode import FrameDecoder
     from gateway.j1939.tsc1 import Tsc1Counter, checksum_status, encode_tsc1
     from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
     from gateway.service.bus import open_bus
@@ -242,6 +241,7 @@ def _measure(args: argparse.Namespace, step: Any, live: _LivePhase | None
     tx_bus = open_bus("virtual", channel)
     rx_bus = open_bus("virtual", channel)
     counter = Tsc1Counter()
+    decoder = FrameDecoder()
     sends: list[float] = []
     late: list[float] = []
     stop = threading.Event()
@@ -275,8 +275,9 @@ def _measure(args: argparse.Namespace, step: Any, live: _LivePhase | None
             if last is not None and c != (last + 1) % 8:
                 faults["counter"] += 1
             last = c
-            if live is not None:
-                live.frame(m)
+            dm = decoder.decode_message(m)  # as the gateway's receive thread does
+            if live is not None and dm is not None:
+                live.decoded(dm)
 
     def load() -> None:
         nonlocal steps

@@ -5,10 +5,12 @@ when asked for).
 :class:`LiveView` owns a Foxglove server on localhost (by default) and one channel per
 topic, with the same names, JSON schemas and messages as the MCAP recording (the
 gateway's ``/gateway/*`` topics and the decoded ``/j1939/<MESSAGE>`` channels), so the
-layout ``deploy/foxglove/npc.json`` works on both. Publishing never blocks the caller:
-messages go into a bounded queue (a full queue drops and counts) and one thread of its
-own encodes and logs them, so the 10 ms sender's thread only ever forwards raw frames to
-the recorder. :class:`LiveRecorder` puts it in front of the recorder (or of none), which
+layout ``deploy/foxglove/npc.json`` works on both. The server runs in a process of its
+own: publishing pickles the message and hands it to a non-blocking socket (a full one
+drops and counts), never blocks the caller and adds no thread to the gateway's process
+(a busy thread there would hold the GIL when the 10 ms sender wakes, which
+``npc bench tsc1 --foxglove`` showed); the 10 ms sender's thread only ever forwards raw
+frames to the recorder. :class:`LiveRecorder` puts it in front of the recorder (or of none), which
 is how ``npc run`` and ``npc sim`` hand it to their loops.
 
 :func:`receive` is a minimal client of the protocol (``websockets``, in the test and
@@ -20,7 +22,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-import queue
+import pickle
+import socket
 import struct
 import threading
 import time
@@ -30,7 +33,8 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 DEFAULT_PORT = 8765
-QUEUE_SIZE = 4096
+SEND_BUFFER = 4 << 20  # bytes queued towards the live view's process before it drops
+MAX_MESSAGE = 1 << 20  # the largest message handed over (a plan is a few kB)
 SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30 accepts
 
 
@@ -49,7 +53,7 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
-FRAME = "\0frame"  # queue markers: a raw frame to decode, a decoded message to flatten
+FRAME = "\0frame"  # item markers: a raw frame to decode, a decoded message to flatten
 DECODED = "\0decoded"
 _DECODED_SCHEMA = {"type": "object", "additionalProperties": {"type": ["number", "null"]},
                    "description": "J1939 message decoded by the NPC gateway (null = n/a)"}
@@ -67,79 +71,139 @@ def decoded_item(dm: Any) -> tuple[str, str, Any, dict[str, Any], int]:
 
 
 class LiveView:
-    """A Foxglove WebSocket server and the thread that publishes to it."""
+    """A Foxglove WebSocket server in a process of its own, and the socket that feeds it.
+
+    The server, its channels, JSON encoding and (``npc sim``) frame decoding all run in
+    a spawned child process (:func:`_serve`), so the gateway's process gains no thread
+    and holds the GIL only to pickle a message (about 10 us) and hand it to a
+    non-blocking ``SOCK_SEQPACKET`` socket; a full socket drops the message and counts
+    it. A channel's schema travels once, with its first message. The child ends when
+    :meth:`close` asks or the gateway's end of the socket goes away."""
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
-                 queue_size: int = QUEUE_SIZE) -> None:
-        try:
-            import foxglove
-        except ImportError as exc:
-            from gateway.errors import ConfigError
+                 start_timeout_s: float = 30.0) -> None:
+        import importlib.util
+        import multiprocessing as mp
 
+        from gateway.errors import ConfigError
+
+        if importlib.util.find_spec("foxglove") is None:
             raise ConfigError("--foxglove needs the Foxglove SDK: pip install "
-                              "'npc-gateway[live]'") from exc
-        self._fox = foxglove
-        self._ctx = foxglove.Context()
-        self.server = foxglove.start_server(name="npc", host=host, port=port,
-                                            context=self._ctx)
-        self.host = host
-        self._queue: queue.Queue[tuple[str, str, Any, Any, int] | None] = queue.Queue(
-            queue_size)
-        self._channels: dict[str, Any] = {}
-        self.decoder: Any = None  # set by LiveRecorder(decode_frames=True)
-        self.published = 0
-        self.dropped = 0
-        self._thread = threading.Thread(target=self._loop, name="npc-foxglove", daemon=True)
-        self._thread.start()
+                              "'npc-gateway[live]'")
+        ctx = mp.get_context("spawn")
+        self._tx, rx = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self._tx.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
+        self._counts = ctx.RawArray("q", 2)  # published, dropped (in the child)
+        ready_rx, ready_tx = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_serve, name="npc-foxglove", daemon=True,
+                                 args=(rx, host, port, ready_tx, self._counts))
+        self._proc.start()
+        rx.close()
+        ready_tx.close()
+        got = ready_rx.recv() if ready_rx.poll(start_timeout_s) else "no answer"
+        ready_rx.close()
+        if not isinstance(got, int):
+            self._tx.close()
+            self._proc.join(5.0)
+            raise ConfigError(f"--foxglove: the live view did not start on {host}:{port}: "
+                              f"{got}")
+        self._tx.setblocking(False)
+        self.host, self._port = host, got
+        self._schema_sent: set[str] = set()
+        self._dropped = 0
 
     @property
     def port(self) -> int:
-        return int(self.server.port)
+        return self._port
 
     @property
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
 
+    @property
+    def published(self) -> int:
+        """Messages the server logged (counted in its process)."""
+        return int(self._counts[0])
+
+    @property
+    def dropped(self) -> int:
+        """Messages lost: socket full or unpicklable here, unusable in the server."""
+        return self._dropped + int(self._counts[1])
+
     def publish(self, topic: str, schema_name: str, schema: Any, obj: Any,
                 log_time_ns: int) -> None:
-        """Queue one message (never blocks; a full queue drops it and counts)."""
+        """Hand one message to the server's process (never blocks; drops and counts)."""
+        first = topic not in self._schema_sent
         try:
-            self._queue.put_nowait((topic, schema_name, schema, obj, log_time_ns))
-        except queue.Full:
-            self.dropped += 1
-
-    def _channel(self, topic: str, schema_name: str, schema: Any) -> Any:
-        ch = self._channels.get(topic)
-        if ch is None:
-            data = schema if isinstance(schema, bytes) else json.dumps(schema).encode()
-            ch = self._fox.Channel(topic, message_encoding="json", context=self._ctx,
-                                   schema=self._fox.Schema(name=schema_name,
-                                                           encoding="jsonschema", data=data))
-            self._channels[topic] = ch
-        return ch
-
-    def _loop(self) -> None:
-        while (item := self._queue.get()) is not None:
-            topic, schema_name, schema, obj, t_ns = item
-            try:
-                if topic is FRAME:
-                    dm = self.decoder.decode_message(obj) if self.decoder else None
-                    if dm is None:
-                        continue
-                    topic, schema_name, schema, obj, t_ns = decoded_item(dm)
-                elif topic is DECODED:
-                    topic, schema_name, schema, obj, t_ns = decoded_item(obj)
-                self._channel(topic, schema_name, schema).log(
-                    json.dumps(_clean(obj)).encode(), log_time=t_ns)
-                self.published += 1
-            except Exception as exc:  # a bad message costs that message, not the view
-                self.dropped += 1
-                log.warning("foxglove: %s dropped: %s", topic, exc)
+            data = pickle.dumps((topic, schema_name, schema if first else None, obj,
+                                 log_time_ns), protocol=pickle.HIGHEST_PROTOCOL)
+            self._tx.send(data)
+        except Exception:  # full (BlockingIOError), closed, too large or unpicklable
+            self._dropped += 1
+            return
+        if first:
+            self._schema_sent.add(topic)
 
     def close(self) -> None:
-        self._queue.put(None)
-        self._thread.join(5.0)
-        self.server.stop()
+        try:
+            self._tx.settimeout(5.0)
+            self._tx.send(pickle.dumps(None))
+        except OSError:
+            pass
+        self._proc.join(10.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(5.0)
+        self._tx.close()
+
+
+def _serve(rx: socket.socket, host: str, port: int, ready: Any, counts: Any) -> None:
+    """The live view's process: the Foxglove server, fed by ``rx`` until ``None`` or EOF."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the gateway, which stops us
+    try:
+        import foxglove
+
+        fox_ctx = foxglove.Context()
+        server = foxglove.start_server(name="npc", host=host, port=port, context=fox_ctx)
+    except Exception as exc:
+        ready.send(f"{type(exc).__name__}: {exc}")
+        return
+    ready.send(int(server.port))
+    ready.close()
+    channels: dict[str, Any] = {}
+    decoder: Any = None
+    try:
+        while (data := rx.recv(MAX_MESSAGE)) and (item := pickle.loads(data)) is not None:
+            topic, schema_name, schema, obj, t_ns = item
+            try:
+                if topic == FRAME:
+                    if decoder is None:
+                        from gateway.j1939.decode import FrameDecoder
+
+                        decoder = FrameDecoder()
+                    obj = decoder.decode_message(obj)
+                    if obj is None:
+                        continue
+                if topic in (FRAME, DECODED):
+                    topic, schema_name, schema, obj, t_ns = decoded_item(obj)
+                ch = channels.get(topic)
+                if ch is None:
+                    if schema is None:  # its first message was dropped; decoded ones carry it
+                        raise ValueError("no schema (its first message was dropped)")
+                    raw = schema if isinstance(schema, bytes) else json.dumps(schema).encode()
+                    ch = channels[topic] = foxglove.Channel(
+                        topic, message_encoding="json", context=fox_ctx,
+                        schema=foxglove.Schema(name=schema_name, encoding="jsonschema",
+                                               data=raw))
+                ch.log(json.dumps(_clean(obj)).encode(), log_time=t_ns)
+                counts[0] += 1
+            except Exception as exc:  # a bad message costs that message, not the view
+                counts[1] += 1
+                log.warning("foxglove: %s dropped: %s", topic, exc)
+    finally:
+        server.stop()
 
 
 class LiveRecorder:
@@ -150,13 +214,8 @@ class LiveRecorder:
     def __init__(self, recorder: Any, live: LiveView, decode_frames: bool = False) -> None:
         self.recorder, self.live = recorder, live
         # npc sim: its loop hands the recorder raw frames only (the recorder decodes them),
-        # so the live thread decodes them too; npc run hands decoded messages itself
-        self._decoder: Any = None
-        if decode_frames:
-            from gateway.j1939.decode import FrameDecoder
-
-            live.decoder = FrameDecoder()
-        self._decoder = live.decoder
+        # so the live view's process decodes them too; npc run hands decoded messages itself
+        self._frames = decode_frames
 
     def __getattr__(self, name: str) -> Any:
         if self.recorder is None:
@@ -166,8 +225,8 @@ class LiveRecorder:
     def write_frame(self, msg: Any, direction: str = "rx") -> None:
         if self.recorder is not None:
             self.recorder.write_frame(msg, direction)
-        if self._decoder is not None:
-            self.live.publish(FRAME, "", None, msg, 0)  # decoded on the live thread
+        if self._frames:
+            self.live.publish(FRAME, "", None, msg, 0)  # decoded in the live view's process
 
     def write_decoded(self, dm: Any) -> None:
         if self.recorder is not None:
