@@ -7,7 +7,7 @@ and the evaluation.
   its J1939 ECUs, the rig that runs it on a bus, roads and scenarios, the fleet history.
 - ``eval``: the closed loop, the oracle, Table II and the demo.
 - ``bench``: the recording and replay benchmarks of ``npc bench``.
-- ``workers``: the worker pool of the batch commands.
+- ``executors``: where the batch commands run their tasks (local processes or Ray).
 
 May import ``gateway`` (never the other way round); never ``models``.
 """

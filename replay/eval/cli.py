@@ -1,7 +1,8 @@
 """``npc eval`` (Table II, closed loop), ``npc demo`` (NPC vs cruise control) and
 ``npc diagnose planner`` (where the planner loses: ``replay.eval.diagnose``).
 
-``npc eval [--quick] [--json] [--out DIR] [--jobs N] [--vecto]``:
+``npc eval [--quick] [--json] [--out DIR] [--jobs N] [--executor local|ray
+[--ray-address ADDR]] [--vecto]``:
 
 Every method (PCC, CC, oracle, NPC with NVFormer / LSTM / Transformer) on the 15
 evaluation scenarios at six target speeds (``replay.eval.table2`` has the protocol). Prints a
@@ -18,6 +19,8 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+from replay.executors import add_executor_arguments, spec_from_args
+
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     _register_eval(sub)
@@ -33,6 +36,7 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--out", type=Path, default=Path("out/eval"),
                    help="output directory (default out/eval)")
     p.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
+    add_executor_arguments(p)
     p.add_argument("--methods", default=None,
                    help="comma-separated subset of pcc,cc,oracle,npc_nvformer,npc_lstm,"
                         "npc_transformer,npc_truth (npc_truth: NPC with the plant's own "
@@ -83,6 +87,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"unknown method(s) {', '.join(bad)}; known: {', '.join(ev.METHODS)}")
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    try:
+        where = spec_from_args(args, args.jobs)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
     if args.approach is not None:
         from replay.truck.scenarios import approach_road
 
@@ -97,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = ev.EvalConfig(
         methods=tuple(methods), roads=_csv(args.scenarios),
         targets=_csv(args.speeds, float) or ev.TARGETS, mass_error_pct=args.mass_error_pct,
-        distance_m=args.distance, jobs=args.jobs,
+        distance_m=args.distance, jobs=args.jobs, executor=where.kind,
+        ray_address=where.ray_address,
         approach_m=ev.APPROACH_M if args.approach is None else args.approach,
         overrides=overrides,
         degree={"auto": 0, "linear": 1, "quadratic": 2}[args.fit],
@@ -161,6 +170,10 @@ def _register_demo(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
                    help="onnx = the shipped model (default); test-double = a physics "
                    "stand-in to exercise the loop when no model is shipped (not NPC)")
     p.add_argument("--json", action="store_true", help="summary JSON as the last line")
+    from replay.mcap.start_time import add_argument as add_start_time_argument
+
+    add_start_time_argument(p, "the simulated drives' recordings (with --realtime: cc.mcap; "
+                            "npc.mcap is the gateway's, on its own clock)")
     p.set_defaults(func=run_demo_command)
 
 
@@ -170,7 +183,7 @@ def run_demo_command(args: argparse.Namespace) -> int:
     from replay.eval.demo import format_comparison, run_demo
 
     res = run_demo(args.out, distance=args.distance, realtime=args.realtime,
-                   predictor=args.predictor)
+                   predictor=args.predictor, start_time_ns=args.start_time)
     print(format_comparison(res))
     print(f"wrote {args.out}/npc.mcap, cc.mcap, summary.json, comparison.png")
     if args.json:
@@ -197,6 +210,7 @@ def _register_diagnose(sub: argparse._SubParsersAction) -> None:  # type: ignore
     q.add_argument("--models-root", default=None,
                    help="a directory with nvformer/, lstm/, transformer/ (default: shipped)")
     q.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
+    add_executor_arguments(q)
     q.add_argument("--out", type=Path, default=None,
                    help="write states.csv, table.md and summary.json here")
     q.add_argument("--json", action="store_true", help="last line: JSON summary")
@@ -205,12 +219,17 @@ def _register_diagnose(sub: argparse._SubParsersAction) -> None:  # type: ignore
 
 
 def run_diagnose_command(args: argparse.Namespace) -> int:
+    from gateway.errors import ConfigError
     from replay.eval import diagnose as dg
 
     specs = dg.default_specs(_csv(args.roads) or None, distance_m=args.distance,
                              every=args.every, approach_m=args.approach,
                              models_root=args.models_root)
-    rows = dg.run_all(specs, jobs=args.jobs, progress=args.progress)
+    try:
+        where = spec_from_args(args, args.jobs)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+    rows = dg.run_all(specs, jobs=args.jobs, progress=args.progress, executor=where)
     d = dg.aggregate(rows)
     table = dg.markdown(d)
     print(f"npc diagnose planner: {d.states} states on {len(specs)} roads "

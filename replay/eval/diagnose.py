@@ -407,26 +407,23 @@ def default_specs(roads: Sequence[str] | None = None, *, distance_m: float = 3_0
                          distance_m, every, approach_m, models_root) for r in chosen]
 
 
-def run_all(specs: Sequence[DiagnoseSpec], jobs: int = 2, progress: bool = True
-            ) -> list[dict[str, Any]]:
-    """Every road's states, in parallel processes when ``jobs`` > 1 (road order kept)."""
+def run_all(specs: Sequence[DiagnoseSpec], jobs: int = 2, progress: bool = True,
+            executor: Any = None) -> list[dict[str, Any]]:
+    """Every road's states on ``executor`` (``replay.executors``; default: ``jobs`` local
+    processes, this one when ``jobs`` is 1), in road order."""
     from tqdm import tqdm
 
-    from replay.workers import pool_results
+    from replay.executors import ExecutorSpec, run_tasks
 
     done: dict[str, list[dict[str, Any]]] = {}
     bar = tqdm(total=len(specs), desc="npc diagnose", unit="road", disable=not progress,
                dynamic_ncols=True)
+    where = executor or ExecutorSpec("local", max(1, jobs))
     try:
-        if jobs <= 1:
-            for spec in specs:
-                done[spec.road] = run_road(spec)
-                bar.update(1)
-        else:
-            for rows in pool_results(run_road, specs, jobs, maxtasksperchild=4):
-                if rows:
-                    done[rows[0]["road"]] = rows
-                bar.update(1)
+        for rows in run_tasks(run_road, specs, where, maxtasksperchild=4):
+            if rows:
+                done[rows[0]["road"]] = rows
+            bar.update(1)
     finally:
         bar.close()
     return [r for spec in specs for r in done.get(spec.road, [])]

@@ -12,6 +12,7 @@ from pathlib import Path
 from types import FrameType
 
 from gateway.errors import ConfigError
+from replay.mcap.start_time import add_argument as add_start_time_argument
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,7 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Record a bus to an MCAP file Foxglove opens directly. Killing the "
         "recorder loses at most about a second; SIGINT/SIGTERM finish the file cleanly.",
     )
-    p.add_argument("out", type=Path, metavar="OUT.mcap")
+    p.add_argument("out", type=Path, metavar="OUT.mcap", nargs="?", default=None,
+                   help="the recording (or -f/--file OUT.mcap, as python -m can.logger)")
+    p.add_argument("-f", "--file", dest="out_file", type=Path, default=None,
+                   metavar="OUT.mcap", help="the recording (instead of the positional OUT)")
     p.add_argument("--raw", action="store_true", help="raw frames only, no decoded channels")
     p.add_argument("--dbc", type=Path, default=None, help="DBC to decode with and attach")
     p.add_argument("--vehicle-id", default="", help="stored in the recording's metadata")
@@ -61,6 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--raw", action="store_true", help=".mcap output without decoded channels")
     p.add_argument("--vehicle-id", default="", help="stored in .mcap metadata")
     p.add_argument("--bitrate", type=int, default=None, help="bus bitrate for .mcap metadata")
+    add_start_time_argument(p, "a log with relative timestamps written to .mcap")
     p.set_defaults(func=_convert)
 
     p = sub.add_parser("info", help="summarise an MCAP recording (channels, load, damage)")
@@ -100,6 +105,11 @@ def _record(args: argparse.Namespace) -> int:
     from replay.mcap.can_plugin import default_dbc
     from replay.mcap.recorder import Recorder
 
+    if (args.out is None) == (args.out_file is None):
+        raise ConfigError("name the output once: OUT.mcap or -f/--file OUT.mcap"
+                          + ("" if args.out is None else
+                             f" (got both {args.out} and {args.out_file})"))
+    args.out = args.out or args.out_file
     decoder = None
     dbc = args.dbc
     if not args.raw:
@@ -189,7 +199,8 @@ def _convert(args: argparse.Namespace) -> int:
     from replay.mcap.convert import convert
 
     stats = convert(
-        args.src, args.dst, raw=args.raw, vehicle_id=args.vehicle_id, bitrate=args.bitrate
+        args.src, args.dst, raw=args.raw, vehicle_id=args.vehicle_id, bitrate=args.bitrate,
+        start_time_ns=args.start_time,
     )
     span = (stats.last_t or 0.0) - (stats.first_t or 0.0)
     print(f"converted {stats.frames} frames ({span:.3f} s) from {args.src} to {args.dst}")

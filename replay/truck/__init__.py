@@ -3,7 +3,7 @@ cruise/driver models, plant, VECTO readers and the fast driving function; its J1
 the rig that runs it on a bus, roads and scenarios, and the fleet history.
 
 May import ``gateway`` (errors, the J1939 stack, the bus, log readers), ``replay.mcap``
-(recording a simulated drive) and ``replay.workers``; never ``replay.eval``.
+(recording a simulated drive) and ``replay.executors``; never ``replay.eval``.
 
 Modules (each owns one thing):
 - ``params``: :class:`TruckParams` (+ ``EngineParams``, ``GearboxParams``, ``Curve``,

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from gateway.errors import ConfigError
+from replay.executors import add_executor_arguments, spec_from_args
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +94,12 @@ def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
     mode.add_argument("--fast", action="store_true", help="simulated time (default)")
     mode.add_argument("--realtime", action="store_true", help="wall-clock time, own process")
     p.add_argument("--record", type=Path, default=None, help="record the bus to OUT.mcap")
+    from replay.mcap.start_time import add_argument as add_start_time_argument
+
+    add_start_time_argument(p, "--fast's recording (simulated time)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the decoded J1939 channels live to Foxglove on "
+                        "ws://127.0.0.1:PORT (default 8765; needs the [live] extra)")
     p.add_argument(
         "--dt",
         type=float,
@@ -140,7 +147,9 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:  # type: ignore[ty
     f.add_argument("--seed", type=int, default=0, help="fleet seed (routes, loads, drivers)")
     f.add_argument("--split", type=int, default=1,
                    help="N: the same km as 26 N trips of 1/N route each (more distinct trips)")
-    f.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    f.add_argument("--workers", "--jobs", type=int, default=2,
+                   help="worker processes, or CPUs of a local Ray (default 2)")
+    add_executor_arguments(f)
     f.add_argument(
         "--mcap",
         choices=("none", "excerpt", "full"),
@@ -354,7 +363,20 @@ def _report_sim(args: argparse.Namespace, out: dict[str, Any]) -> None:
         )
 
 
-def _open_sink(path: Path | None, meta: dict[str, Any], live: bool) -> Any:
+def _open_sink(path: Path | None, meta: dict[str, Any], live: bool,
+               foxglove: int | None = None, start_time_ns: int = 0) -> Any:
+    sink = _open_file_sink(path, meta, live, start_time_ns)
+    if foxglove is None:
+        return sink
+    from gateway.service.live_view import LiveRecorder, LiveView
+
+    view = LiveView(foxglove)
+    print(f"npc sim: Foxglove live view on {view.url}", flush=True)
+    return LiveRecorder(sink, view, decode_frames=True)
+
+
+def _open_file_sink(path: Path | None, meta: dict[str, Any], live: bool,
+                    start_time_ns: int = 0) -> Any:
     if path is None:
         return None
     if live:
@@ -365,7 +387,8 @@ def _open_sink(path: Path | None, meta: dict[str, Any], live: bool) -> Any:
     from replay.truck.ecus.frames import DBC_PATH
 
     return RecordingWriter.create(
-        path, metadata={k: str(v) for k, v in meta.items()}, dbc_path=DBC_PATH
+        path, metadata={k: str(v) for k, v in meta.items()}, dbc_path=DBC_PATH,
+        start_time_ns=start_time_ns,
     )
 
 
@@ -395,7 +418,8 @@ def _run_fast(
             while monitor.recv(0.0) is not None:
                 seen += 1
 
-    sink = _open_sink(args.record, meta, live=False)
+    sink = _open_sink(args.record, meta, live=False, foxglove=args.foxglove,
+                      start_time_ns=args.start_time)
     try:
         result = run_simulated(
             rig, bus, distance_m=distance, sink=sink, on_tick=on_tick, tick_s=tick
@@ -429,7 +453,7 @@ def _run_realtime(
 
     old = signal.signal(signal.SIGTERM, on_signal)
     bus = open_bus_from_args(args)
-    sink = _open_sink(args.record, meta, live=True)
+    sink = _open_sink(args.record, meta, live=True, foxglove=args.foxglove)
 
     def should_stop() -> bool:
         stats(rig.t)
@@ -473,14 +497,19 @@ def run_fleet(args: argparse.Namespace) -> int:
                 )
         print(f"total {spec.total_distance_m / 1000:.0f} km in {len(spec.trips)} trips")
         return 0
+    try:
+        where = spec_from_args(args, args.workers)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
     res = generate(
-        spec, out, workers=args.workers, mcap=args.mcap, excerpt_s=args.excerpt_s, trips=trips
+        spec, out, workers=args.workers, mcap=args.mcap, excerpt_s=args.excerpt_s, trips=trips,
+        executor=where,
     )
     tot = res.manifest["totals"]
     print(
         f"{tot['trips']} trips, {tot['distance_m'] / 1000:.1f} km, "
         f"{tot['fuel_l_per_100km']:.2f} L/100 km, in {res.wall_s:.1f} s "
-        f"with {args.workers} workers -> {out}"
+        f"on {where.describe()} -> {out}"
     )
     if args.json:
         print(
