@@ -69,7 +69,7 @@ def test_normal_log_every_frame_accounted(normal_json: tuple[list[dict], str]) -
     c = d.counts
     assert c.frames == NORMAL_FRAMES == c.accounted()
     assert n == len(rows) == c.messages
-    assert c.transport > 0 and c.reassembled_decoded == sum(r["name"] == "EC1" for r in rows)
+    assert c.transport > 0 and c.reassembled_decoded == sum(r["name"] == "EC1" for r in rows) + 32  # DM1s by BAM
     # a multi-packet message appears once, when reassembled
     assert c.reassembled == d.transport.counts.events["completed"]
     s = d.state
@@ -117,16 +117,17 @@ def test_cli_table_all_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert main(["decode", str(log)]) == 0
     out, err = capsys.readouterr()
     lines = out.splitlines()
-    assert len(lines) == 2 and "EEC1" in lines[0] and "EngineSpeed=1531.62 rpm" in lines[0]
-    assert "TSC1" in lines[1] and "checksum_ok=None" in lines[1]
-    assert "frames read 5: decoded 2, unknown PGN 1, transport 1, rejected 1" in err
+    assert len(lines) == 3 and "EEC1" in lines[0] and "EngineSpeed=1531.62 rpm" in lines[0]
+    assert "EEC3" in lines[1] and "NominalFrictionPercentTorque=13 %" in lines[1]
+    assert "TSC1" in lines[2] and "checksum_ok=None" in lines[2]
+    assert "frames read 5: decoded 3, unknown PGN 0, transport 1, rejected 1" in err
     assert "1 unreadable lines skipped" in err
     assert main(["decode", "--all", "--json", str(log)]) == 0
     out, _ = capsys.readouterr()
     rows = [json.loads(x) for x in out.splitlines()]
     assert [r.get("kind", r.get("name")) for r in rows] == [
         "EEC1",
-        "unknown_pgn",
+        "EEC3",
         "rejected",
         "transport",
         "TSC1",
