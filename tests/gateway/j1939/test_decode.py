@@ -173,7 +173,7 @@ def test_rejections_are_counted() -> None:
     assert d.decode(0.0, 0x0CF00400, bytes(12)) is None
     assert d.decode_message(can.Message(arbitration_id=1, is_error_frame=True)) is None
     assert d.decode_message(can.Message(arbitration_id=0x0CF00400, is_remote_frame=True)) is None
-    assert d.decode(0.0, 0x18FEDF00, bytes(8)) is None  # PGN not in the DBC
+    assert d.decode(0.0, 0x18FEDE00, bytes(8)) is None  # PGN not in the DBC
     c = d.counts
     assert c.rejected == {
         "not_extended": 1,
