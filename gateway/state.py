@@ -54,6 +54,36 @@ class VehicleState:
     pitch_deg: Value = field(default_factory=Value)  # SPN 583 [deg]
     # EC1 (multi-packet)
     reference_torque_nm: Value = field(default_factory=Value)  # SPN 544 [Nm]
+    # EBC1 (brake controller, SA 0x0B; the engine and cab controller fill parts)
+    brake_pedal_pct: Value = field(default_factory=Value)  # SPN 521 [%]
+    abs_active: Value = field(default_factory=Value)  # SPN 563: 0 passive, 1 active
+    ebs_brake_switch: Value = field(default_factory=Value)  # SPN 1121: 0 released, 1 pressed
+    engine_retarder_selection_pct: Value = field(default_factory=Value)  # SPN 973 [%]
+    # ETC1 (transmission, SA 0x03)
+    shift_in_process: Value = field(default_factory=Value)  # SPN 574: 1 = shifting
+    driveline_engaged: Value = field(default_factory=Value)  # SPN 560
+    torque_converter_lockup: Value = field(default_factory=Value)  # SPN 573
+    output_shaft_rpm: Value = field(default_factory=Value)  # SPN 191 [rpm]
+    input_shaft_rpm: Value = field(default_factory=Value)  # SPN 161 [rpm]
+    # ERC1 (retarder, SA 0x29 / 0x0F / 0x10)
+    retarder_torque_pct: Value = field(default_factory=Value)  # SPN 520 [%], < 0 braking
+    retarder_selection_pct: Value = field(default_factory=Value)  # SPN 1716 [%]
+    # DM1 lamps, combined over every source (on if any source's latest DM1 says on)
+    protect_lamp: Value = field(default_factory=Value)  # SPN 987
+    amber_warning_lamp: Value = field(default_factory=Value)  # SPN 624
+    red_stop_lamp: Value = field(default_factory=Value)  # SPN 623
+    malfunction_lamp: Value = field(default_factory=Value)  # SPN 1213
+    # AMB (world conditions)
+    barometric_pressure_kpa: Value = field(default_factory=Value)  # SPN 108 [kPa]
+    ambient_temp_c: Value = field(default_factory=Value)  # SPN 171 [degC]
+    # CVW
+    gross_combination_weight_kg: Value = field(default_factory=Value)  # SPN 1585 [kg]
+    powered_vehicle_weight_kg: Value = field(default_factory=Value)  # SPN 1760 [kg]
+    # EEC3, ET1, IC1 (engine), VEP1
+    nominal_friction_pct: Value = field(default_factory=Value)  # SPN 514 [%]
+    coolant_temp_c: Value = field(default_factory=Value)  # SPN 110 [degC]
+    intake_manifold_kpa: Value = field(default_factory=Value)  # SPN 102 [kPa]
+    battery_voltage_v: Value = field(default_factory=Value)  # SPN 168 [V]
     # last bus time seen by the decoder [s]
     t: float = float("-inf")
 

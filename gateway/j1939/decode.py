@@ -65,6 +65,25 @@ STATE_MAP: tuple[tuple[int, str, str, float, str | None], ...] = (
     (pgns.VDS, "Altitude", "altitude_m", 1.0, None),
     (pgns.VDS, "Pitch", "pitch_deg", 1.0, None),
     (pgns.EC1, "EngineReferenceTorque", "reference_torque_nm", 1.0, None),
+    (pgns.EBC1, "BrakePedalPosition", "brake_pedal_pct", 1.0, None),
+    (pgns.EBC1, "AntiLockBrakingActive", "abs_active", 1.0, None),
+    (pgns.EBC1, "EBSBrakeSwitch", "ebs_brake_switch", 1.0, None),
+    (pgns.EBC1, "EngineRetarderSelection", "engine_retarder_selection_pct", 1.0, None),
+    (pgns.ETC1, "TransmissionShiftInProcess", "shift_in_process", 1.0, None),
+    (pgns.ETC1, "TransmissionDrivelineEngaged", "driveline_engaged", 1.0, None),
+    (pgns.ETC1, "TorqueConverterLockupEngaged", "torque_converter_lockup", 1.0, None),
+    (pgns.ETC1, "TransmissionOutputShaftSpeed", "output_shaft_rpm", 1.0, None),
+    (pgns.ETC1, "TransmissionInputShaftSpeed", "input_shaft_rpm", 1.0, None),
+    (pgns.ERC1, "ActualRetarderPercentTorque", "retarder_torque_pct", 1.0, None),
+    (pgns.ERC1, "RetarderSelectionNonEngine", "retarder_selection_pct", 1.0, None),
+    (pgns.AMB, "BarometricPressure", "barometric_pressure_kpa", 1.0, None),
+    (pgns.AMB, "AmbientAirTemperature", "ambient_temp_c", 1.0, None),
+    (pgns.CVW, "GrossCombinationVehicleWeight", "gross_combination_weight_kg", 1.0, None),
+    (pgns.CVW, "PoweredVehicleWeight", "powered_vehicle_weight_kg", 1.0, None),
+    (pgns.EEC3, "NominalFrictionPercentTorque", "nominal_friction_pct", 1.0, None),
+    (pgns.ET1, "EngineCoolantTemperature", "coolant_temp_c", 1.0, None),
+    (pgns.IC1, "EngineIntakeManifold1Pressure", "intake_manifold_kpa", 1.0, None),
+    (pgns.VEP1, "BatteryPotentialPowerInput1", "battery_voltage_v", 1.0, None),
 )
 
 
@@ -103,7 +122,15 @@ FRAME_REJECTS: tuple[str, ...] = (
     "too_long",
     "error_frame",
     "remote_frame",
+    "short",  # DLC below the parameter group's length (J1939-21: malformed)
 )
+DM1_LAMPS: tuple[tuple[str, str], ...] = (  # DM1 signal -> combined VehicleState field
+    ("ProtectLampStatus", "protect_lamp"),
+    ("AmberWarningLampStatus", "amber_warning_lamp"),
+    ("RedStopLampStatus", "red_stop_lamp"),
+    ("MalfunctionIndicatorLampStatus", "malfunction_lamp"),
+)
+DM1_SOURCES_KEPT = 254  # one entry per source address at most
 
 
 @dataclass(slots=True)
@@ -119,6 +146,7 @@ class DecodeCounts:
     reassembled_decoded: int = 0
     reassembled_unknown_pgn: int = 0
     checksum_failed: int = 0  # decoded TSC1 whose checksum did not verify
+    short_by_pgn: dict[int, int] = field(default_factory=dict)  # "short" rejects per PGN
 
     def rejected_total(self) -> int:
         return sum(self.rejected.values())
@@ -142,6 +170,7 @@ class DecodeCounts:
             "reassembled_decoded": self.reassembled_decoded,
             "reassembled_unknown_pgn": self.reassembled_unknown_pgn,
             "checksum_failed": self.checksum_failed,
+            "short_by_pgn": {str(k): v for k, v in sorted(self.short_by_pgn.items())},
             "messages": self.messages,
         }
 
@@ -193,6 +222,13 @@ class FrameDecoder:
         self.counts = DecodeCounts()
         self._by_pgn = self.table.by_pgn
         self._routes = self._build_routes()
+        self._dm1 = self._by_pgn.get(pgns.DM1)
+        self._dm1_lamps: tuple[tuple[int, Any], ...] = ()
+        if self._dm1 is not None:
+            slots = type(self.state).__dict__
+            self._dm1_lamps = tuple((self._dm1.index(sig), slots[attr].__get__)
+                                    for sig, attr in DM1_LAMPS if sig in self._dm1.names)
+        self._dm1_by_sa: dict[int, tuple[float | None, ...]] = {}
 
     def _build_routes(self) -> dict[int, _Route]:
         slots = type(self.state).__dict__
@@ -252,6 +288,13 @@ class FrameDecoder:
         if msg is None:
             counts.unknown_pgn += 1
             return None
+        if n < msg.length <= 8:
+            # a single-frame parameter group with a shorter DLC is malformed (J1939-21):
+            # rejected, counted per PGN, never decoded (no request, no freshness)
+            counts.rejected["short"] += 1
+            short = counts.short_by_pgn
+            short[pgn] = short.get(pgn, 0) + 1
+            return None
         counts.decoded += 1
         return self._emit(t, arbitration_id, pgn, arbitration_id & 0xFF, da, msg, data)
 
@@ -284,6 +327,8 @@ class FrameDecoder:
             self.validity.seen(pgn, t)
             if route.updaters:
                 self._update(route.updaters, values, t, sa)
+            if msg is self._dm1:
+                self._update_lamps(values, t, sa)
         checksum_ok = None
         if pgn == pgns.TSC1:
             checksum_ok = checksum_status(arbitration_id, data)
@@ -319,6 +364,21 @@ class FrameDecoder:
                 if extra is not None:
                     v += extra
             target.value = v * u.factor if u.factor != 1.0 else float(v)
+            target.t = t
+            target.sa = sa
+
+    def _update_lamps(self, values: list[float | None], t: float, sa: int) -> None:
+        """DM1 lamps combined over every source: each ECU reports only its own, so a lamp
+        is on (1) while any source's latest DM1 says on, off (0) when a source says off
+        and none says on, None when no source reports it."""
+        by_sa = self._dm1_by_sa
+        if sa in by_sa or len(by_sa) < DM1_SOURCES_KEPT:
+            by_sa[sa] = tuple(values[i] for i, _ in self._dm1_lamps)
+        state = self.state
+        for k, (_, getter) in enumerate(self._dm1_lamps):
+            seen = [v[k] for v in by_sa.values() if v[k] is not None]
+            target: Value = getter(state)
+            target.value = None if not seen else float(max(seen))
             target.t = t
             target.sa = sa
 

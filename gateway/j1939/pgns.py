@@ -10,6 +10,16 @@ ADDRESS_CLAIMED = 0xEE00  # 60928
 EEC2 = 0xF003  # 61443
 EEC1 = 0xF004  # 61444
 ETC2 = 0xF005  # 61445
+ERC1 = 0xF000  # 61440
+EBC1 = 0xF001  # 61441
+ETC1 = 0xF002  # 61442
+CVW = 0xFE70  # 65136
+DM1 = 0xFECA  # 65226
+EEC3 = 0xFEDF  # 65247
+ET1 = 0xFEEE  # 65262
+AMB = 0xFEF5  # 65269
+IC1 = 0xFEF6  # 65270
+VEP1 = 0xFEF7  # 65271
 VDHR = 0xFEC1  # 65217
 EC1 = 0xFEE3  # 65251
 VDS = 0xFEE8  # 65256
@@ -30,4 +40,14 @@ BY_NAME: dict[str, int] = {
     "VDS": VDS,
     "CCVS1": CCVS1,
     "LFE1": LFE1,
+    "ERC1": ERC1,
+    "EBC1": EBC1,
+    "ETC1": ETC1,
+    "CVW": CVW,
+    "DM1": DM1,
+    "EEC3": EEC3,
+    "ET1": ET1,
+    "AMB": AMB,
+    "IC1": IC1,
+    "VEP1": VEP1,
 }

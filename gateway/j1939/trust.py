@@ -20,6 +20,8 @@ from gateway.j1939 import pgns
 ENGINE = 0x00
 TRANSMISSION = 0x03
 CAB_CONTROLLER = 0x31
+BRAKES = 0x0B
+RETARDERS = (0x0F, 0x10, 0x29)  # engine retarder, driveline retarder, exhaust retarder
 
 DEFAULT_SOURCES: dict[int, frozenset[int] | None] = {
     pgns.EEC1: frozenset({ENGINE}),
@@ -30,6 +32,18 @@ DEFAULT_SOURCES: dict[int, frozenset[int] | None] = {
     pgns.ETC2: frozenset({TRANSMISSION}),
     pgns.CCVS1: frozenset({ENGINE, CAB_CONTROLLER}),
     pgns.VDS: None,
+    # on the reference truck EBC1 comes from the brakes (0x0B), the engine and the cab
+    # controller, each filling its own fields (N/A from one never overwrites another)
+    pgns.EBC1: frozenset({BRAKES, ENGINE, CAB_CONTROLLER}),
+    pgns.ETC1: frozenset({TRANSMISSION}),
+    pgns.ERC1: frozenset(RETARDERS),
+    pgns.DM1: None,  # every ECU reports its own lamps; combined per source by the decoder
+    pgns.AMB: None,
+    pgns.CVW: None,
+    pgns.EEC3: frozenset({ENGINE}),
+    pgns.ET1: frozenset({ENGINE}),
+    pgns.IC1: frozenset({ENGINE}),
+    pgns.VEP1: None,
 }
 
 

@@ -41,6 +41,9 @@ class TrustSection:
     # SAs trusted for CCVS1 (0x31: the cab controller sends the brake/clutch switches)
     vehicle_speed: tuple[int, ...] = (0x00, 0x0B, 0x17, 0x31)
     distance: tuple[int, ...] = (0x00, 0x17, 0xEE)  # SAs trusted for VDHR
+    # SAs trusted for EBC1 (brake pedal, ABS, EBS brake switch): brakes, engine, cab
+    brakes: tuple[int, ...] = (0x0B, 0x00, 0x31)
+    retarder: tuple[int, ...] = (0x0F, 0x10, 0x29)  # SAs trusted for ERC1
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,7 +114,8 @@ class GatewayConfig:
     def validate(self) -> GatewayConfig:
         _check(0 <= self.identity.source_address <= 253, "identity.source_address",
                "an address 0..253", self.identity.source_address)
-        for section in ("engine", "transmission", "vehicle_speed", "distance"):
+        for section in ("engine", "transmission", "vehicle_speed", "distance", "brakes",
+                        "retarder"):
             for sa in getattr(self.trust, section):
                 _check(0 <= sa <= 255, f"trust.{section}", "addresses 0..255", sa)
         p, lim = self.planner, self.limits

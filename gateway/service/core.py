@@ -183,6 +183,8 @@ def trust_from_config(config: GatewayConfig) -> TrustConfig:
     return TrustConfig.from_mapping({
         "EEC1": tr.engine, "EEC2": tr.engine, "LFE1": tr.engine, "EC1": tr.engine,
         "ETC2": tr.transmission, "CCVS1": tr.vehicle_speed, "VDHR": tr.distance,
+        "ETC1": tr.transmission, "EBC1": tr.brakes, "ERC1": tr.retarder,
+        "EEC3": tr.engine, "ET1": tr.engine, "IC1": tr.engine,
     })
 
 
@@ -585,6 +587,7 @@ class GatewayCore:
             "address": self.claimer.address,
             "decoder_rejected": self.decoder.counts.rejected_total(),
             "decoder_unknown_pgn": self.decoder.counts.unknown_pgn,
+            "decoder_short_by_pgn": self.decoder.counts.as_dict()["short_by_pgn"],
             "accumulator_dropped": (self.accumulator.counts.dropped_out_of_order
                                     + self.accumulator.counts.dropped_bad_time),
             "invalid_primitives": self.accumulator.counts.invalid_primitives,

@@ -176,6 +176,11 @@ def _summary(decoder: Any, frames: Any, err: TextIO) -> None:
         f"unknown PGN {c.reassembled_unknown_pgn}); messages out {c.messages}; "
         f"TSC1 checksum failures {c.checksum_failed}\n"
     )
+    if c.short_by_pgn:
+        names = {m.pgn: m.name for m in decoder.table}
+        err.write("short frames (DLC below the PG length) per PGN: " + ", ".join(
+            f"{names.get(pgn, '?')} ({pgn})={n}" for pgn, n in sorted(c.short_by_pgn.items()))
+            + "\n")
     tp = decoder.transport.counts.nonzero()
     if tp:
         err.write("transport: " + ", ".join(f"{k}={v}" for k, v in tp.items()) + "\n")

@@ -182,15 +182,30 @@ def test_rejections_are_counted() -> None:
         "too_long": 1,
         "error_frame": 1,
         "remote_frame": 1,
+        "short": 0,
     }
     assert c.unknown_pgn == 1 and c.frames == 8 and c.accounted() == 8
 
 
-def test_short_frame_decodes_what_it_carries() -> None:
+def test_short_frame_of_an_8_byte_pg_is_rejected_per_pgn_and_refreshes_nothing() -> None:
+    """J1939-21: an 8-byte parameter group with DLC < 8 is malformed (issue 20, item 3)."""
     d = decoder()
-    m = d.decode(0.0, 0x0CF00400, EEC1[:5])
-    assert m is not None and m.signals["EngineSpeed"] == pytest.approx(1531.625)
-    assert m.signals["SourceAddressOfControllingDevice"] is None
+    assert d.decode(1.0, 0x0CF00400, EEC1) is not None
+    fresh_t = d.state.engine_speed_rpm.t
+    for n in range(1, 8):
+        assert d.decode(2.0 + n, 0x0CF00400, EEC1[:n]) is None
+    # the flood of issue 20: identifier 0 (TSC1 from SA 0) with 3 data bytes
+    for k in range(5):
+        assert d.decode(10.0 + k, 0x00000000, bytes(3)) is None
+    c = d.counts
+    assert c.rejected["short"] == 12 and c.decoded == 1
+    assert c.short_by_pgn == {pgns.EEC1: 7, pgns.TSC1: 5}
+    assert c.as_dict()["short_by_pgn"] == {"0": 5, "61444": 7}
+    assert d.state.engine_speed_rpm.t == fresh_t  # freshness untouched
+    assert d.validity.last_rx(pgns.EEC1) == 1.0
+    assert c.frames == c.accounted()
+    # a PG defined shorter than 8 bytes (RQST, 3) decodes at its own length
+    assert d.decode(20.0, 0x18EAFF27, b"\x00\xee\x00") is not None
 
 
 def test_decode_message_and_state_object_identity() -> None:
