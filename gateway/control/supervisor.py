@@ -18,7 +18,18 @@ with driver's demand torque above our request + margin, or pedal above
 their stale timeouts (ages from ``Value.t``), another device controlling the engine
 (EEC1 SPN 1483 not ours, not the engine's, not 0xFE/0xFF), no plan yet / plan failed /
 plan older than ``plan_timeout_s`` / plan with NaN, a NaN or missing request, the
-vehicle speed outside the window around the target. Every state change is a
+vehicle speed outside the window around the target; from the signals a controller on a
+real truck must respect: the service brake from EBC1 as well as CCVS1 (EBS brake switch
+SPN 1121 pressed or brake pedal SPN 521 above ``brake_pedal_pct``: either source is
+enough), ABS active (EBC1 SPN 563), a retarder or engine brake at work (ERC1 actual
+retarder torque SPN 520 beyond ``retarder_active_pct``, or a retarder selection SPN
+1716 / engine retarder selection SPN 973 above zero), the red stop lamp of any ECU (DM1
+SPN 623); EBC1 and ERC1 values count while younger than ``ebc1_stale_s`` /
+``erc1_stale_s`` (a truck without them is not disengaged by their absence). Conditions
+from outside the vehicle state (``extra``: bus flood, address lost) go through the same
+gate. A shift in progress (ETC1 SPN 574) is no disengage reason but a hold: no torque
+request above the engine's actual torque, which the transmission controls while it
+shifts (the core also holds the controller's integrator). Every state change is a
 ``SupervisorEvent``.
 """
 
@@ -27,7 +38,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Any
 
@@ -62,6 +73,11 @@ class Reason(Enum):
     COMMAND_INVALID = "command_invalid"
     CONTROLLER_RELEASE = "controller_release"
     SPEED_WINDOW = "speed_window"
+    ABS_ACTIVE = "abs_active"
+    RETARDER_ACTIVE = "retarder_active"
+    RED_STOP_LAMP = "red_stop_lamp"
+    BUS_FLOOD = "bus_flood"
+    NO_ADDRESS = "no_address"  # not claimed yet, lost, or within 250 ms of a claim
     CONDITIONS_CLEAR = "conditions_clear"  # DISENGAGED -> ENGAGED
     RELEASED = "released"  # RELEASING -> DISENGAGED
 
@@ -100,6 +116,11 @@ class SupervisorConfig:
     demand_margin_pct: float = 5.0
     require_brake_signal: bool = True
     require_clutch_signal: bool = False
+    brake_pedal_pct: float = 2.0  # EBC1 brake pedal position above this = braking [%]
+    retarder_active_pct: float = 1.0  # |ERC1 actual retarder torque| from this = active [%]
+    ebc1_stale_s: float = 0.3  # EBC1 every 100 ms: older values are not used
+    erc1_stale_s: float = 0.3  # ERC1 every 100 ms
+    etc1_stale_s: float = 0.1  # ETC1 every 10 ms
     events_kept: int = 10_000
 
     def __post_init__(self) -> None:
@@ -133,6 +154,11 @@ def _is(v: float | None, x: int) -> bool:
     return n is not None and int(n) == x
 
 
+def _fresh(v: Any, t: float, max_age: float) -> float | None:
+    """``v.value`` when finite and at most ``max_age`` old at ``t``, else None."""
+    return _num(v.value) if t - v.t <= max_age else None
+
+
 class Supervisor:
     def __init__(self, config: SupervisorConfig | None = None,
                  limits: LimitConfig | None = None,
@@ -153,6 +179,10 @@ class Supervisor:
         self._plan_error: str | None = None
         self.last_reasons: tuple[Reason, ...] = ()
         self.frames_sent = 0
+        # the address we hold now (the claimer's, which changes when we lose a contest):
+        # EEC1 SPN 1483 naming it is us, naming the configured one after a move is not
+        self.own_sa: int | None = self.config.own_sa
+        self.holds = 0  # send slots with the torque held for a shift in progress
 
     # -- plan status (from the planning step) -----------------------------------------
     def on_plan(self, t: float, plan: Plan) -> None:
@@ -169,8 +199,12 @@ class Supervisor:
         c = self.config
         out: list[tuple[Reason, str]] = []
         brake = state.brake_switch.value
+        ebs = _fresh(state.ebs_brake_switch, t, c.ebc1_stale_s)
+        pedal_b = _fresh(state.brake_pedal_pct, t, c.ebc1_stale_s)
         if _is(brake, 1):
             out.append((Reason.BRAKE, ""))
+        elif _is(ebs, 1) or (pedal_b is not None and pedal_b > c.brake_pedal_pct):
+            out.append((Reason.BRAKE, f"EBC1: brake switch {ebs}, pedal {pedal_b} %"))
         elif c.require_brake_signal and not _is(brake, 0):
             out.append((Reason.BRAKE_UNKNOWN, f"brake switch = {brake}"))
         clutch = state.clutch_switch.value
@@ -196,9 +230,10 @@ class Supervisor:
         if t - ccvs1_t > c.ccvs1_stale_s or v is None:
             out.append((Reason.CCVS1_STALE, f"age {t - ccvs1_t:.3f} s"))
         ctrl = _num(state.controlling_sa.value)
-        if ctrl is not None and int(ctrl) not in (c.own_sa, c.engine_sa, *c.cooperative_sas,
+        if ctrl is not None and int(ctrl) not in (self.own_sa, c.engine_sa, *c.cooperative_sas,
                                                   *NO_ADDRESS):
             out.append((Reason.FOREIGN_CONTROLLER, f"SA 0x{int(ctrl):02X}"))
+        out.extend(self._brake_system(t, state))
         plan = self._plan
         if self._plan_error is not None:
             out.append((Reason.PLAN_FAILED, self._plan_error))
@@ -222,6 +257,27 @@ class Supervisor:
                 out.append((Reason.SPEED_WINDOW, f"v {v:.2f} outside [{lo:.2f}, {hi:.2f}]"))
         return out
 
+    def _brake_system(self, t: float, state: VehicleState) -> list[tuple[Reason, str]]:
+        """ABS active, retarder / engine brake at work, red stop lamp."""
+        c = self.config
+        out: list[tuple[Reason, str]] = []
+        if _is(_fresh(state.abs_active, t, c.ebc1_stale_s), 1):
+            out.append((Reason.ABS_ACTIVE, "EBC1 SPN 563"))
+        ret = _fresh(state.retarder_torque_pct, t, c.erc1_stale_s)
+        sel = _fresh(state.retarder_selection_pct, t, c.erc1_stale_s)
+        eng = _fresh(state.engine_retarder_selection_pct, t, c.ebc1_stale_s)
+        if ret is not None and abs(ret) >= c.retarder_active_pct:
+            out.append((Reason.RETARDER_ACTIVE, f"retarder torque {ret:.0f} %"))
+        elif (sel is not None and sel > 0.0) or (eng is not None and eng > 0.0):
+            out.append((Reason.RETARDER_ACTIVE, f"selection {sel} %, engine brake {eng} %"))
+        if _is(state.red_stop_lamp.value, 1):
+            out.append((Reason.RED_STOP_LAMP, f"DM1 from SA {state.red_stop_lamp.sa}"))
+        return out
+
+    def shifting(self, t: float, state: VehicleState) -> bool:
+        """A gear shift in progress (fresh ETC1 SPN 574 = 1): hold, do not push."""
+        return _is(_fresh(state.shift_in_process, t, self.config.etc1_stale_s), 1)
+
     @staticmethod
     def _cmd_finite(cmd: Tsc1Command) -> bool:
         needs_t = cmd.mode in (OverrideMode.TORQUE_CONTROL, OverrideMode.SPEED_TORQUE_LIMIT)
@@ -230,12 +286,15 @@ class Supervisor:
         s_ok = cmd.speed_rpm is not None and math.isfinite(cmd.speed_rpm)
         return (t_ok or not needs_t) and (s_ok or not needs_s)
 
-    def filter(self, t: float, state: VehicleState, cmd: Tsc1Command | None
-               ) -> Tsc1Command | None:
+    def filter(self, t: float, state: VehicleState, cmd: Tsc1Command | None,
+               extra: tuple[tuple[Reason, str], ...] = ()) -> Tsc1Command | None:
+        """The frame for the slot at ``t``; ``extra``: conditions from outside the state
+        (bus flood, address lost), handled like every other condition."""
         t = float(t)
         dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
         self._last_t = t
-        active = self.conditions(t, state, cmd)
+        active = [*extra, *self.conditions(t, state, cmd)] if extra else \
+            self.conditions(t, state, cmd)
         self.last_reasons = tuple(r for r, _ in active)
         if self.state is SupState.ENGAGED:
             if active:
@@ -243,7 +302,8 @@ class Supervisor:
                 return self._start_release(t, reason, detail)
             assert cmd is not None
             self._reseed(state, cmd)
-            out = self.limits.apply(cmd, self._ref_torque, self._ref_speed, dt)
+            out = self.limits.apply(self._shift_hold(t, state, cmd), self._ref_torque,
+                                    self._ref_speed, dt)
             return self._emit(out)
         if self.state is SupState.RELEASING:
             return self._release_frame(t)
@@ -274,6 +334,18 @@ class Supervisor:
         return out
 
     # -- internals --------------------------------------------------------------------
+    def _shift_hold(self, t: float, state: VehicleState, cmd: Tsc1Command) -> Tsc1Command:
+        """While the transmission shifts: no torque request above the engine's actual
+        torque (what the transmission lets through) and none above our last request."""
+        if cmd.torque_pct is None or not self.shifting(t, state):
+            return cmd
+        caps = [x for x in (_num(state.actual_torque_pct.value), self._ref_torque)
+                if x is not None]
+        if not caps or cmd.torque_pct <= min(caps):
+            return cmd
+        self.holds += 1
+        return replace(cmd, torque_pct=min(caps))
+
     def _reseed(self, state: VehicleState, cmd: Tsc1Command) -> None:
         """A value the previous frame did not carry ramps from the engine's actual one."""
         lim = self.limits

@@ -14,6 +14,13 @@ them; the live runtime (``gateway.service.runtime``), the in-process closed loop
   checksum included) or ``None`` (silence).
 * ``shutdown(t)``: the frames that hand control back (override mode 00).
 
+Safety on a hostile or unusual bus: no TSC1 frame leaves from an address we do not hold
+or before the J1939-81 wait of 250 ms after claiming it (``may_send_tsc1`` is also the
+live sender's last check); the supervisor takes the address the claimer holds *now* as
+"us" in EEC1 SPN 1483; every address change is a ``/gateway/address`` record and a
+warning in the log (when, from, to, why); bus-health supervision
+(``gateway.service.bus_health``) disengages with reason ``bus_flood``.
+
 Everything the gateway decides is also an output for the recording (``drain_outputs``):
 primitives, plans, planning failures, supervisor events. A core built without a
 predictor or route is *passive*: it decodes, accumulates and records, never sends TSC1,
@@ -46,7 +53,7 @@ from gateway.control.supervisor import (
 from gateway.errors import EncodeError
 from gateway.features import L_H
 from gateway.j1939 import pgns
-from gateway.j1939.address_claim import AddressClaimer, Name
+from gateway.j1939.address_claim import CLAIM_WAIT_S, AddressClaimer, Name
 from gateway.j1939.decode import DecodedMessage, FrameDecoder
 from gateway.j1939.trust import TrustConfig
 from gateway.j1939.tsc1 import Tsc1Counter, encode_tsc1
@@ -59,6 +66,7 @@ from gateway.plan.predictor import Predictor
 from gateway.plan.road import LookAhead, Route, RouteTracker
 from gateway.plan.store import History, PrimitiveStore
 from gateway.plan.types import Plan, PlanningError
+from gateway.service.bus_health import BusHealth
 from gateway.service.config import GatewayConfig
 
 log = logging.getLogger(__name__)
@@ -70,6 +78,7 @@ TOPIC_PLAN = "/gateway/plan"
 TOPIC_PLAN_ERROR = "/gateway/plan_error"
 TOPIC_SUPERVISOR = "/gateway/supervisor"
 TOPIC_STATUS = "/gateway/status"
+TOPIC_ADDRESS = "/gateway/address"
 
 _SCHEMA = "https://json-schema.org/draft/2020-12/schema"
 
@@ -104,6 +113,11 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         "npc.gateway.SupervisorEvent",
         {"t": _NUM, "from": {"type": "string"}, "to": {"type": "string"},
          "reason": {"type": "string"}, "detail": {"type": "string"}},
+        ("t", "from", "to", "reason"))),
+    TOPIC_ADDRESS: ("npc.gateway.AddressChange", _obj_schema(
+        "npc.gateway.AddressChange",
+        {"t": _NUM, "from": {"type": ["integer", "null"]}, "to": {"type": ["integer", "null"]},
+         "state": {"type": "string"}, "reason": {"type": "string"}},
         ("t", "from", "to", "reason"))),
     TOPIC_STATUS: ("npc.gateway.Status", _obj_schema(
         "npc.gateway.Status", {"t": _NUM, "engaged": {"type": "boolean"},
@@ -175,6 +189,9 @@ class CoreCounts:
     encode_errors: int = 0
     claim_frames: int = 0
     plan_restarts: int = 0  # plans started from the measured speed: it left the band
+    address_changes: int = 0
+    tsc1_withheld: int = 0  # TSC1 frames not sent: address not held or claim wait running
+    shift_holds: int = 0  # send slots with the controller held for a gear shift
     history_restarts: int = 0  # plans made from the valid run since the newest gap
 
 
@@ -292,6 +309,9 @@ class GatewayCore:
         self.started = False
         self.bus_ok = True
         self.bus_detail = ""
+        self.bus_health = BusHealth()
+        self._address: int | None = None  # the address of the last claim we made
+        self.last_address_change: dict[str, Any] | None = None
 
     # -- properties -----------------------------------------------------------------------
     @property
@@ -314,8 +334,11 @@ class GatewayCore:
     def start(self, t: float) -> list[TxFrame]:
         """Claim our address (J1939-81); returns the frames to send."""
         self.started = True
-        frames = self.claimer.start(quantize(t))
+        t = quantize(t)
+        frames = self.claimer.start(t)
         self.counts.claim_frames += len(frames)
+        self._address = self.claimer.address
+        log.info("claiming source address 0x%02X", self._address)
         return frames
 
     def drain_tx(self) -> list[TxFrame]:
@@ -338,7 +361,12 @@ class GatewayCore:
             if replies:
                 self.counts.claim_frames += len(replies)
                 self._tx.extend(replies)
+            if self.claimer.address != self._address:
+                self._address_changed(t, arbitration_id & 0xFF)
+        unknown = self.decoder.counts.unknown_pgn
         dm = self.decoder.decode(t, arbitration_id, data, is_extended)
+        if is_extended:
+            self.bus_health.on_frame(t, arbitration_id, self.decoder.counts.unknown_pgn == unknown)
         if dm is None:
             return None
         self.counts.decoded += 1
@@ -347,6 +375,38 @@ class GatewayCore:
         for prim in self.accumulator.update(t, self.state):
             self._on_primitive(t, prim)
         return dm
+
+    def on_error_frame(self, t: float) -> None:
+        """A CAN error frame: counted by the decoder and the bus-health supervision."""
+        t = quantize(t)
+        self.counts.frames += 1
+        self.decoder.counts.frames += 1
+        self.decoder.counts.rejected["error_frame"] += 1
+        self.bus_health.on_error_frame(t)
+
+    def _address_changed(self, t: float, contender: int) -> None:
+        """Our address moved (contest lost): recorded, logged, and the supervisor told."""
+        old, new = self._address, self.claimer.address
+        self._address = new
+        self.counts.address_changes += 1
+        winner = self.claimer.known_addresses().get(old) if old is not None else None
+        why = (f"lost the claim for 0x{old:02X} to NAME 0x{winner.to_int():016X} "
+               f"(from SA 0x{contender:02X})" if winner is not None and old is not None
+               else f"address claim contest (from SA 0x{contender:02X})")
+        where = (f"claiming 0x{new:02X}: no TSC1 for {CLAIM_WAIT_S * 1e3:.0f} ms"
+                 if new is not None else "no free address: cannot claim, passive")
+        rec = {"t": t, "from": old, "to": new, "state": self.claimer.state.value,
+               "reason": f"{why}; {where}"}
+        self.last_address_change = rec
+        self._outputs.append(Output(TOPIC_ADDRESS, t, rec))
+        log.warning("source address changed at t=%.3f: %s -> %s: %s", t,
+                    "none" if old is None else f"0x{old:02X}",
+                    "none" if new is None else f"0x{new:02X}", rec["reason"])
+
+    def may_send_tsc1(self, sa: int, t: float) -> bool:
+        """True when a TSC1 frame from ``sa`` may leave at ``t``: the address is ours and
+        the J1939-81 wait after claiming it has passed (the live sender's last check)."""
+        return self.claimer.address == sa and self.claimer.can_send(quantize(t))
 
     def _slope(self, trip_s):  # RoadFn for the accumulator
         tr = self.tracker
@@ -487,26 +547,44 @@ class GatewayCore:
         if self.passive or not self.started:
             return None
         # while the supervisor does not pass our requests the controller holds its
-        # integrator (no wind-up) and tracks the engine's torque (bumpless engage)
-        engaged = self.supervisor.state is SupState.ENGAGED
+        # integrator (no wind-up) and tracks the engine's torque (bumpless engage); so it
+        # does while the transmission shifts
+        sup = self.supervisor
+        engaged = sup.state is SupState.ENGAGED
+        if engaged and sup.shifting(t, self.state):
+            engaged = False
+            self.counts.shift_holds += 1
         cmd = self.controller.step(t, self.state, self.plan_current, s=self.accumulator.s,
                                    engaged=engaged)
         self.last_command = cmd
+        sup.own_sa = self.claimer.address
         if not self.bus_ok:
-            out = self.supervisor.force_disengage(t, Reason.COMMAND_INVALID,
-                                                  f"bus unhealthy: {self.bus_detail}")
-        elif not self.claimer.can_send(t):
-            # no claimed address (yet, or lost): never engage; release if we were engaged
-            out = self.supervisor.force_disengage(t, Reason.COMMAND_INVALID, "no address")
+            out = sup.force_disengage(t, Reason.COMMAND_INVALID,
+                                      f"bus unhealthy: {self.bus_detail}")
         else:
-            out = self.supervisor.filter(t, self.state, cmd)
-        return self._encode(out)
+            out = sup.filter(t, self.state, cmd, self._extra_conditions(t))
+        return self._encode(out, t)
 
-    def _encode(self, out: Tsc1Command | None) -> TxFrame | None:
+    def _extra_conditions(self, t: float) -> tuple[tuple[Reason, str], ...]:
+        """Conditions outside the vehicle state: no address we may send from, bus flood."""
+        extra: tuple[tuple[Reason, str], ...] = ()
+        if not self.claimer.can_send(t):
+            # no claimed address (yet, or lost): never engage; release if we were engaged
+            sa = self.claimer.address
+            extra = ((Reason.NO_ADDRESS, f"address claim {self.claimer.state.value}"
+                      + ("" if sa is None else f" 0x{sa:02X}")),)
+        if self.bus_health.poll(t):
+            extra = (*extra, (Reason.BUS_FLOOD, self.bus_health.detail))
+        return extra
+
+    def _encode(self, out: Tsc1Command | None, t: float) -> TxFrame | None:
         if out is None:
             return None
         sa = self.claimer.address
-        if sa is None:
+        if sa is None or not self.claimer.can_send(t):
+            # J1939-81: nothing but claims from an address we do not hold, or before
+            # 250 ms have passed since claiming it (release frames included)
+            self.counts.tsc1_withheld += 1
             return None
         try:
             frame = encode_tsc1(out, self.counter.next(), sa)
@@ -535,11 +613,11 @@ class GatewayCore:
             out = self.supervisor.force_disengage(t, Reason.CONTROLLER_RELEASE, "shutdown")
             if out is None:
                 break
-            f = self._encode(out)
+            f = self._encode(out, t)
             if f is not None:
                 frames.append(f)
         if not frames:  # not engaged: one mode-00 frame anyway, harmless and explicit
-            f = self._encode(Tsc1Command.release())
+            f = self._encode(Tsc1Command.release(), t)
             if f is not None:
                 frames.append(f)
         return frames
@@ -559,6 +637,8 @@ class GatewayCore:
             return f"bus unhealthy: {self.bus_detail}"
         if not self.claimer.can_send(self.state.t):
             return f"address claim {self.claimer.state.value}"
+        if self.bus_health.flooded:
+            return f"bus_flood: {self.bus_health.detail}"
         reasons = [r.value for r in self.supervisor.last_reasons]
         return ", ".join(reasons) if reasons else "waiting to re-engage"
 
@@ -585,6 +665,12 @@ class GatewayCore:
             "plan_failures": self.counts.plan_failures,
             "last_plan_error": self.last_error,
             "address": self.claimer.address,
+            "address_state": self.claimer.state.value,
+            "address_changes": self.counts.address_changes,
+            "last_address_change": self.last_address_change,
+            "tsc1_withheld": self.counts.tsc1_withheld,
+            "shift_holds": self.counts.shift_holds,
+            **self.bus_health.status(),
             "decoder_rejected": self.decoder.counts.rejected_total(),
             "decoder_unknown_pgn": self.decoder.counts.unknown_pgn,
             "decoder_short_by_pgn": self.decoder.counts.as_dict()["short_by_pgn"],

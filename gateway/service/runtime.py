@@ -10,7 +10,9 @@ calls, never while planning):
   (``start + k * period``: no drift), sleeping to just before the deadline and spinning
   the last fraction of a millisecond. The frame for slot ``k`` is computed right after
   slot ``k - 1`` was sent (``core.tick``: controller, supervisor, TSC1 encoding with
-  counter and checksum), so at the deadline only ``bus.send`` runs. The planner cannot
+  counter and checksum), so at the deadline only a last check (``core.may_send_tsc1``:
+  the frame's source address is still ours and past the 250 ms claim wait; a frame
+  built before an address was lost is withheld and counted) and ``bus.send`` run. The planner cannot
   delay it: planning runs in its own thread outside the lock, the GIL switch interval
   is set small (``sys.setswitchinterval``), and a missed slot is skipped and counted,
   never sent late in a burst.
@@ -92,6 +94,16 @@ def _restore_sched(saved: tuple[int, int] | None) -> None:
         log.debug("could not restore the scheduling class of the caller's thread")
 
 
+def _address_text(st: dict[str, Any]) -> str:
+    """The status line's address part: only when it is not the configured one."""
+    ch = st.get("last_address_change")
+    if not ch:
+        return ""
+    sa = st.get("address")
+    return (f" | address {'none' if sa is None else f'0x{sa:02X}'} "
+            f"({st.get('address_state')}; changed at t={ch['t']:.3f}: {ch['reason']})")
+
+
 class Clock:
     """Monotonic time expressed as epoch seconds (recordings show real dates)."""
 
@@ -109,6 +121,7 @@ class SenderStats:
     silent: int = 0
     missed: int = 0  # slots skipped because the sender woke too late
     send_errors: int = 0
+    withheld: int = 0  # frames the last check refused (address lost since they were built)
     max_late_s: float = 0.0
     late_s: list[float] = field(default_factory=list)  # per sent slot (last LATE_KEPT)
 
@@ -123,12 +136,13 @@ class Tsc1Sender:
     """The 10 ms send slot on absolute deadlines (its own thread).
 
     ``next_frame(deadline)`` returns the frame for the slot at ``deadline`` (computed
-    one slot ahead); ``send(frame, t)`` puts it on the bus (False on failure).
+    one slot ahead); ``send(frame, t)`` puts it on the bus (False on failure, None when
+    it was withheld on purpose).
     ``on_slot(deadline, t_sent)`` (optional) sees every sent slot (benchmarks).
     """
 
     def __init__(self, next_frame: Callable[[float], TxFrame | None],
-                 send: Callable[[TxFrame, float], bool], clock: Callable[[], float], *,
+                 send: Callable[[TxFrame, float], bool | None], clock: Callable[[], float], *,
                  period_s: float = PERIOD_S,
                  on_slot: Callable[[float, float], None] | None = None,
                  rt_priority: int | None = RT_PRIORITY) -> None:
@@ -201,7 +215,10 @@ class Tsc1Sender:
                 stats.max_late_s = late
             if frame is not None:
                 t_sent = clock()
-                if self.send(frame, t_sent):
+                ok = self.send(frame, t_sent)
+                if ok is None:
+                    stats.withheld += 1
+                elif ok:
                     stats.sent += 1
                     lat = stats.late_s
                     lat.append(t_sent - deadline)
@@ -328,7 +345,11 @@ class GatewayRuntime:
             self.recorder.write_frame(msg, "tx")
         return True
 
-    def _send_tsc1(self, frame: TxFrame, t: float) -> bool:
+    def _send_tsc1(self, frame: TxFrame, t: float) -> bool | None:
+        with self.lock:  # the address may have been lost since the frame was built
+            allowed = self.core.may_send_tsc1(frame[0] & 0xFF, t)
+        if not allowed:
+            return None
         return self._send(frame[0], frame[1], t)
 
     def _mark_unhealthy(self, why: str) -> None:
@@ -376,7 +397,7 @@ class GatewayRuntime:
             self.stats.rx_frames += 1
             if msg.is_error_frame:
                 with self.lock:
-                    core.decoder.decode_message(msg)
+                    core.on_error_frame(t)
                 continue
             arb = msg.arbitration_id
             if (arb & 0x3FF00FF) == own_tsc1 and msg.is_extended_id:
@@ -470,7 +491,8 @@ class GatewayRuntime:
         st.update({
             "bus_healthy": self.bus_healthy, "bus_error": self.bus_error,
             "rx_frames": self.stats.rx_frames, "tx_frames": self.stats.tx_frames,
-            "tsc1_sent": s.sent, "slots_missed": s.missed, "slot_max_late_ms":
+            "tsc1_sent": s.sent, "tsc1_withheld_at_send": s.withheld,
+            "slots_missed": s.missed, "slot_max_late_ms":
             s.max_late_s * 1e3, "slot_late_p99_ms": s.late_p99_ms(),
             "plans_superseded": self._slot.superseded,
             "plan_late": self.stats.plan_late, "plan_max_ms": self.stats.plan_max_s * 1e3,
@@ -497,13 +519,15 @@ class GatewayRuntime:
 
         state = "ENGAGED" if st["engaged"] else f"not engaged ({st['why_not']})"
         log.info("%s | plan age %s s | v %s m/s, err %s | fuel %s L/h | rx %s/s tsc1 %s/s | "
-                 "missed slots %d, rec drops %s, bad frames %s%s", state,
+                 "missed slots %d, rec drops %s, bad frames %s%s%s%s", state,
                  f(st.get("plan_age_s"), ".1f"),
                  f(st.get("v_mps"), ".2f"), f(st.get("speed_error_mps"), "+.2f"),
                  f(st.get("fuel_rate_lph"), ".1f"), f(st.get("rx_rate"), ".0f"),
                  f(st.get("tsc1_rate"), ".0f"), st["slots_missed"],
                  st.get("recorder_dropped"), st.get("decoder_rejected"),
-                 "" if st["bus_healthy"] else f" | BUS: {st['bus_error']}")
+                 "" if st["bus_healthy"] else f" | BUS: {st['bus_error']}",
+                 f" | BUS FLOOD: {st['bus_flood_detail']}" if st.get("bus_flooded") else "",
+                 _address_text(st))
 
     # -- lifecycle --
     def start(self) -> None:
