@@ -535,3 +535,135 @@ def test_mode_change_ramps_new_value_from_actual():
                           cmd(40.0, OverrideMode.SPEED_TORQUE_LIMIT, 1900.0))
     assert out.speed_rpm == pytest.approx(1300.0 + 20.0)  # from the actual engine speed
     assert out.torque_pct == pytest.approx(40.0)  # torque continues from the last frame
+
+
+# --- the brake-system signals (issue 20): each new reason at and beyond its boundary ----
+def brake_state(t: float, age: float = 0.0, **kw) -> VehicleState:
+    """``fresh_state`` plus EBC1 / ERC1 / DM1 / ETC1 values, ``age`` seconds old."""
+    s = fresh_state(t)
+    fields = dict(ebs="ebs_brake_switch", pedal_b="brake_pedal_pct", abs_="abs_active",
+                  eng_brake="engine_retarder_selection_pct", ret="retarder_torque_pct",
+                  ret_sel="retarder_selection_pct", red="red_stop_lamp",
+                  amber="amber_warning_lamp", shift="shift_in_process")
+    for k, v in kw.items():
+        setattr(s, fields[k], Value(v, t - age, 0x0B))
+    return s
+
+
+BRAKE_CASES = [
+    ("EBC1 brake switch pressed", dict(ebs=1), Reason.BRAKE),
+    ("EBC1 brake switch released", dict(ebs=0), None),
+    ("EBC1 brake switch error", dict(ebs=2), None),
+    ("EBC1 pedal at threshold", dict(pedal_b=2.0), None),
+    ("EBC1 pedal above threshold", dict(pedal_b=2.4), Reason.BRAKE),
+    ("EBC1 pedal n/a", dict(pedal_b=None), None),
+    ("ABS active", dict(abs_=1), Reason.ABS_ACTIVE),
+    ("ABS passive", dict(abs_=0), None),
+    ("ABS error", dict(abs_=2), None),
+    ("ABS NaN", dict(abs_=math.nan), None),
+    ("retarder torque 0", dict(ret=0.0), None),
+    ("retarder torque below threshold", dict(ret=-0.99), None),
+    ("retarder torque at threshold", dict(ret=-1.0), Reason.RETARDER_ACTIVE),
+    ("retarder torque positive", dict(ret=1.0), Reason.RETARDER_ACTIVE),
+    ("retarder torque full", dict(ret=-125.0), Reason.RETARDER_ACTIVE),
+    ("retarder selection 0", dict(ret_sel=0.0), None),
+    ("retarder selection above 0", dict(ret_sel=0.4), Reason.RETARDER_ACTIVE),
+    ("engine brake selected", dict(eng_brake=0.4), Reason.RETARDER_ACTIVE),
+    ("engine brake off", dict(eng_brake=0.0), None),
+    ("red stop lamp on", dict(red=1), Reason.RED_STOP_LAMP),
+    ("red stop lamp off", dict(red=0), None),
+    ("red stop lamp n/a", dict(red=None), None),
+    ("amber lamp only", dict(amber=1), None),
+    ("shifting is a hold, no release", dict(shift=1), None),
+]
+
+
+@pytest.mark.parametrize(("name", "kw", "reason"), BRAKE_CASES, ids=[c[0] for c in BRAKE_CASES])
+def test_brake_system_conditions(name, kw, reason):
+    sup, t = engaged()
+    sup.on_plan(t, make_plan(t))
+    disengage_check(sup, t, brake_state(t, **kw), cmd(40.0), reason)
+
+
+@pytest.mark.parametrize(("kw", "reason"), [
+    (dict(ebs=1), Reason.BRAKE), (dict(abs_=1), Reason.ABS_ACTIVE),
+    (dict(ret=-20.0), Reason.RETARDER_ACTIVE), (dict(eng_brake=50.0), Reason.RETARDER_ACTIVE)])
+@pytest.mark.parametrize(("age", "counts"), [(0.0, True), (0.3, True), (0.3001, False)])
+def test_brake_system_values_count_while_fresh(kw, reason, age, counts):
+    """EBC1/ERC1 (100 ms) count for 0.3 s: a truck without them is not disengaged by a
+    value from long ago; the red stop lamp (DM1, 1 s) counts at any age."""
+    sup, t = engaged()
+    disengage_check(sup, t, brake_state(t, age=age, **kw), cmd(40.0), reason if counts else None)
+
+
+@pytest.mark.parametrize("age", [0.0, 10.0])
+def test_red_stop_lamp_counts_at_any_age(age):
+    sup, t = engaged()
+    disengage_check(sup, t, brake_state(t, age=age, red=1), cmd(40.0), Reason.RED_STOP_LAMP)
+
+
+def test_brake_from_either_source_and_ccvs1_first():
+    sup, t = engaged()
+    s = brake_state(t, ebs=1)
+    s.brake_switch = Value(1, t)
+    disengage_check(sup, t, s, cmd(40.0), Reason.BRAKE)
+    ev = [e for e in sup.events if e.to_state is SupState.RELEASING][-1]
+    assert ev.detail == ""  # CCVS1's brake switch named first (no EBC1 detail)
+
+
+@pytest.mark.parametrize("req", [0.0, 30.0, 40.0, 40.001, 60.0, 100.0])
+@pytest.mark.parametrize("actual", [10.0, 40.0, 80.0])
+def test_shift_in_progress_holds_torque(req, actual):
+    """While ETC1 says a shift is in progress no request exceeds the engine's actual
+    torque (the transmission's limit) nor our last request; afterwards the rate limit
+    ramps from there."""
+    lim = LimitConfig()
+    sup, t = engaged()
+    outs, t = run_until(sup, t, 50, lambda tt: fresh_state(tt, torque=actual), cmd(40.0))
+    last = outs[-1].torque_pct
+    for k in range(30):
+        s = brake_state(t, shift=1)
+        s.actual_torque_pct = Value(actual, t)
+        out = sup.filter(t, s, cmd(req))
+        assert out is not None and out.mode is OverrideMode.TORQUE_CONTROL
+        assert out.torque_pct <= last + 1e-9  # never pushes while the gearbox shifts
+        assert abs(out.torque_pct - last) <= lim.max_torque_rate_pct_per_10ms + 1e-9
+        last = out.torque_pct
+        t += DT
+    assert sup.state is SupState.ENGAGED
+    assert last == pytest.approx(min(req, actual, 40.0))  # settled at the cap (or below)
+    assert (sup.holds > 0) == (req > min(actual, 40.0))
+    stale = brake_state(t, age=0.1001, shift=1)  # ETC1 (10 ms) older than 100 ms: no hold
+    before = sup.holds
+    sup.filter(t, stale, cmd(req))
+    assert sup.holds == before
+
+
+@pytest.mark.parametrize("reason", [Reason.BUS_FLOOD, Reason.NO_ADDRESS])
+def test_extra_conditions_release_and_delay_reengage(reason):
+    sup, t = engaged()
+    out = sup.filter(t, fresh_state(t), cmd(), ((reason, "test"),))
+    assert out == Tsc1Command.release()
+    ev = [e for e in sup.events if e.to_state is SupState.RELEASING][-1]
+    assert ev.reason is reason
+    t += DT
+    for _ in range(20):  # the condition persists: silence, and the clear timer never runs
+        sup.on_plan(t, make_plan(t))
+        o = sup.filter(t, fresh_state(t), cmd(), ((reason, "test"),))
+        assert o is None or o.mode is OverrideMode.NO_OVERRIDE
+        t += DT
+    t_clear = t
+    while sup.state is not SupState.ENGAGED:
+        sup.on_plan(t, make_plan(t))
+        sup.filter(t, fresh_state(t), cmd())
+        t += DT
+    assert t - DT - t_clear >= sup.config.reengage_after_s - 1e-9
+
+
+def test_own_address_is_the_one_held_now():
+    """Item 1: after a move to 0x80, EEC1 naming 0x80 is us; naming 0x27 is someone else."""
+    sup, t = engaged()
+    sup.own_sa = 0x80
+    disengage_check(sup, t, fresh_state(t, ctrl=0x80), cmd(40.0), None)
+    disengage_check(sup, t + DT, fresh_state(t + DT, ctrl=OWN), cmd(40.0),
+                    Reason.FOREIGN_CONTROLLER)
