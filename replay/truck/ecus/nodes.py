@@ -30,6 +30,7 @@ from gateway.j1939.ids import build_id
 from gateway.j1939.tsc1 import encode_tsc1
 from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
 from replay.truck.ecus.frames import packer
+from replay.truck.ecus.safety_frames import SafetyFrames
 from replay.truck.params import TruckParams
 from replay.truck.plant import PlantState
 
@@ -66,6 +67,8 @@ class EcuConfig:
     # the transmission asks the engine for speed control by TSC1 (10 ms) while it shifts
     # and releases it afterwards, counter/checksum N/A as the reference truck's does
     transmission_tsc1: bool = True
+    # the brake, transmission, retarder, diagnostic and world-condition messages
+    safety_frames: bool = True
     noise: bool = True
     seed: int = 0
     odometer0_m: float = 412_345_000.0  # the truck's total distance at key-on
@@ -291,6 +294,8 @@ class TruckEcus:
         self._pending: list[Frame] = []  # BAM data packets not yet due
         self._tsc1_next = -1.0  # next transmission TSC1 while shifting
         self._tsc1_active = False
+        # EBC1, ETC1, ERC1, DM1, AMB, CVW, EEC3, ET1, IC1, VEP1 (replay.truck.ecus.safety_frames)
+        self.safety = SafetyFrames(params, t0) if cfg.safety_frames else None
 
     # ------------------------------------------------------------------ broadcast
     def due(
@@ -436,6 +441,8 @@ class TruckEcus:
             p.next_t += p.period
         if cfg.transmission_tsc1 and (st.shifting or self._tsc1_active):
             self._transmission_tsc1(t, st, out)
+        if self.safety is not None:
+            self.safety.due(t, st, out)
         p = self._ec1
         while p.next_t <= t:
             self._pending.extend(bam_frames(p.next_t, pgns.EC1, self.ec1_payload, ENGINE_SA))

@@ -195,3 +195,22 @@ def test_short_frames_never_refresh_inputs_or_act_as_requests(params, road):
     rel = [e for e in core.supervisor.events if e.t >= t0 and e.to_state.value == "releasing"]
     assert rel and rel[0].reason.value == "eec1_stale" and rel[0].t - t0 <= 0.1 + 0.03
     assert slots.engaged_after(t0 + 5.0) > 100  # back once real EEC1 returns
+
+
+def test_virtual_truck_broadcasts_the_brake_and_world_messages(params, road):
+    """Item 5: the rig sends EBC1, ETC1, ERC1, DM1, AMB, CVW, EEC3, ET1, IC1, VEP1 and the
+    gateway decodes them into VehicleState with plausible values, engaged throughout."""
+    core = make_core(road)
+    slots = Slots()
+    run_closed_loop(make_rig(params, road), core, distance_m=500, observer=slots)
+    s = core.state
+    assert s.gross_combination_weight_kg.value == pytest.approx(40_000.0, abs=10.0)
+    assert s.ambient_temp_c.value == pytest.approx(20.0, abs=0.1)
+    assert s.barometric_pressure_kpa.value == pytest.approx(101.5, abs=0.5)
+    assert s.red_stop_lamp.value == 0 and s.amber_warning_lamp.value == 0
+    assert s.abs_active.value == 0 and s.ebs_brake_switch.value == 0
+    assert s.retarder_torque_pct.value == 0 and s.shift_in_process.value in (0, 1)
+    assert 0 < s.nominal_friction_pct.value < 30 and s.coolant_temp_c.value == 88
+    assert s.battery_voltage_v.value == pytest.approx(27.6) and s.intake_manifold_kpa.value > 90
+    assert s.output_shaft_rpm.value > 0 and s.input_shaft_rpm.value > 500
+    assert slots.engaged_after(5.0) > 1000

@@ -1,0 +1,104 @@
+"""The virtual truck's brake, transmission, diagnostic and world-condition messages.
+
+What the gateway's supervisor relies on besides EEC1/CCVS1 (issue 20), with plausible
+values from the plant's state:
+
+- brakes, SA 0x0B: EBC1 (100 ms): brake pedal position and EBS brake switch from the
+  service brake, ABS passive (the plant has no wheel slip), engine retarder selection 0;
+- transmission, SA 0x03: ETC1 (20 ms here; the standard's 10 ms would add another 100
+  frames a simulated second for no information the plant has): shift in process while
+  the AMT shifts, driveline engaged when a gear is in, input and output shaft speeds;
+- retarder, SA 0x29: ERC1 (100 ms): actual retarder torque (negative = braking) from the
+  plant's retarder, selection;
+- engine, SA 0x00: DM1 (1 s): every lamp off, no active DTC; AMB (1 s): 101.3 kPa, 20 degC;
+  CVW (1 s): the gross combination weight; EEC3 (250 ms): nominal friction torque from
+  the drag curve; ET1 (1 s) coolant 88 degC; IC1 (500 ms) boost from the load; VEP1 (1 s)
+  27.6 V.
+
+No noise is drawn here (the other messages' noise stream stays as it was).
+"""
+
+from __future__ import annotations
+
+from gateway.j1939 import pgns
+from gateway.j1939.ids import build_id
+from replay.truck.ecus.frames import packer
+from replay.truck.params import TruckParams
+from replay.truck.plant import PlantState
+
+BRAKES_SA = 0x0B
+TRANSMISSION_SA = 0x03
+RETARDER_SA = 0x29
+ENGINE_SA = 0x00
+DM1_NO_FAULT = bytes((0x00, 0xFF, 0x00, 0x00, 0x00, 0x00, 0xFF, 0xFF))  # lamps off, no DTC
+
+
+class SafetyFrames:
+    """Schedules and packs the messages above; ``due`` appends what is due by ``t``."""
+
+    def __init__(self, params: TruckParams, t0: float) -> None:
+        self.params = params
+        e = params.engine
+        self._ref_nm = e.reference_torque_nm
+        self.ebc1 = packer("EBC1", ("AntiLockBrakingActive", "EBSBrakeSwitch",
+                                    "BrakePedalPosition", "EngineRetarderSelection",
+                                    "ABSFullyOperational"))
+        self.etc1 = packer("ETC1", ("TransmissionDrivelineEngaged", "TransmissionShiftInProcess",
+                                    "TransmissionOutputShaftSpeed",
+                                    "TransmissionInputShaftSpeed"))
+        self.erc1 = packer("ERC1", ("ActualRetarderPercentTorque", "RetarderSelectionNonEngine"))
+        self.amb = packer("AMB", ("BarometricPressure", "AmbientAirTemperature"))
+        self.cvw = packer("CVW", ("PoweredVehicleWeight", "GrossCombinationVehicleWeight"))
+        self.eec3 = packer("EEC3", ("NominalFrictionPercentTorque",))
+        self.et1 = packer("ET1", ("EngineCoolantTemperature",))
+        self.ic1 = packer("IC1", ("EngineIntakeManifold1Pressure",))
+        self.vep1 = packer("VEP1", ("BatteryPotentialPowerInput1",))
+        pid = build_id
+        # (next due time, period, identifier, maker)
+        self._sched: list[list] = [
+            [t0 + 0.017, 0.100, pid(6, pgns.EBC1, BRAKES_SA), self._ebc1],
+            [t0 + 0.009, 0.020, pid(3, pgns.ETC1, TRANSMISSION_SA), self._etc1],
+            [t0 + 0.033, 0.100, pid(6, pgns.ERC1, RETARDER_SA), self._erc1],
+            [t0 + 0.211, 1.000, pid(6, pgns.DM1, ENGINE_SA), lambda st: DM1_NO_FAULT],
+            [t0 + 0.307, 1.000, pid(6, pgns.AMB, ENGINE_SA), self._amb],
+            [t0 + 0.401, 1.000, pid(6, pgns.CVW, ENGINE_SA), self._cvw],
+            [t0 + 0.053, 0.250, pid(6, pgns.EEC3, ENGINE_SA), self._eec3],
+            [t0 + 0.503, 1.000, pid(6, pgns.ET1, ENGINE_SA), lambda st: self.et1.pack((88.0,))],
+            [t0 + 0.121, 0.500, pid(6, pgns.IC1, ENGINE_SA), self._ic1],
+            [t0 + 0.607, 1.000, pid(6, pgns.VEP1, ENGINE_SA),
+             lambda st: self.vep1.pack((27.6,))],
+        ]
+
+    def due(self, t: float, st: PlantState, out: list) -> None:
+        from replay.truck.ecus.nodes import Frame
+
+        for entry in self._sched:
+            while entry[0] <= t:
+                out.append(Frame(entry[0], entry[2], entry[3](st)))
+                entry[0] += entry[1]
+
+    def _ebc1(self, st: PlantState) -> bytes:
+        return self.ebc1.pack((0, 1 if st.brake > 0.0 else 0, 100.0 * st.brake, 0.0, 1))
+
+    def _etc1(self, st: PlantState) -> bytes:
+        ratio = st.gear_ratio if st.gear else 0.0
+        out_rpm = st.engine_rpm / ratio if ratio > 0 else 0.0
+        return self.etc1.pack((1 if st.gear and st.clutch_engaged else 0,
+                               1 if st.shifting else 0, out_rpm, st.engine_rpm))
+
+    def _erc1(self, st: PlantState) -> bytes:
+        return self.erc1.pack((-st.retarder_torque_pct, 100.0 * st.retarder))
+
+    def _amb(self, st: PlantState) -> bytes:
+        return self.amb.pack((101.3, 20.0))
+
+    def _cvw(self, st: PlantState) -> bytes:
+        p = self.params
+        return self.cvw.pack((p.tractor_mass_kg, p.gross_mass_kg))
+
+    def _eec3(self, st: PlantState) -> bytes:
+        drag = self.params.engine.drag(max(st.engine_rpm, self.params.engine.idle_rpm))
+        return self.eec3.pack((100.0 * abs(drag) / self._ref_nm,))
+
+    def _ic1(self, st: PlantState) -> bytes:
+        return self.ic1.pack((100.0 + 1.5 * max(0.0, st.engine_load_pct),))
