@@ -77,6 +77,19 @@ def test_bam_duplicate_packet_ignored() -> None:
     assert rx.counts.rejected["duplicate_dt"] == 1
 
 
+@pytest.mark.parametrize("at", [1, 2, 4])
+def test_bam_sequence_zero_is_a_gap_not_a_duplicate(at: int) -> None:
+    """Sequence numbers start at 1 (J1939-21): a TP.DT with sequence 0 inside a BAM is a
+    sequence gap (drop the session and count it), never a duplicate to skip."""
+    rx = TransportReceiver()
+    frames = bam(0x00, EC1_34)
+    frames.insert(at + 1, dt(0x00, 0xFF, 0, b"\x00" * 7))
+    assert feed_all(rx, frames) == []
+    assert rx.counts.rejected["sequence_gap"] == 1
+    assert rx.counts.rejected["duplicate_dt"] == 0
+    assert rx.counts.events["dropped_gap"] == 1 and rx.active_sessions == 0
+
+
 def test_bam_out_of_order_dropped() -> None:
     rx = TransportReceiver()
     frames = bam(0x00, EC1_34)

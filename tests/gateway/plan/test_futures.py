@@ -205,3 +205,20 @@ def test_detrended_reference_ignores_a_constant_grade():
     zc = z + crest(h=10.0)
     fc = FutureSampler(FutureConfig(**wide)).sample_arrays(21.0, 22.0, zc, theta_of(zc))
     assert fc.v_ref[24] < 20.0 and fc.v_ref[-1] == pytest.approx(21.0)
+
+
+@pytest.mark.parametrize(("v0", "v_target"), [(18.0, 22.0), (24.5, 20.0), (22.0, 22.0)])
+def test_first_key_point_is_the_start_speed(v0, v_target):
+    """The first key point is (0, v0), whatever the target: every candidate starts from
+    the speed the truck has (or the plan says it has), and the first step's
+    acceleration is computed from it."""
+    z = crest()
+    fs = FutureSampler().sample_arrays(v0, v_target, z, theta_of(z))
+    assert fs.key_s[0] == 0.0
+    np.testing.assert_array_equal(fs.key_v[:, 0], v0)
+    v1 = fs.futures[:, 0, 0].astype(np.float64)
+    a1 = fs.futures[:, 0, 1].astype(np.float64)
+    np.testing.assert_allclose(a1, (v1 * v1 - v0 * v0) / (2 * DS), rtol=1e-4, atol=1e-4)
+    # the first point lies on the line from v0 to the first anchor's speed
+    w = DS / fs.key_s[1]
+    np.testing.assert_allclose(v1, (1 - w) * v0 + w * fs.key_v[:, 1], rtol=1e-5)
