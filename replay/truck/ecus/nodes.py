@@ -295,7 +295,7 @@ class TruckEcus:
         self._tsc1_next = -1.0  # next transmission TSC1 while shifting
         self._tsc1_active = False
         # EBC1, ETC1, ERC1, DM1, AMB, CVW, EEC3, ET1, IC1, VEP1 (replay.truck.ecus.safety_frames)
-        self.safety = SafetyFrames(params, t0) if cfg.safety_frames else None
+        self.safety = SafetyFrames(params, t0, Frame) if cfg.safety_frames else None
 
     # ------------------------------------------------------------------ broadcast
     def due(

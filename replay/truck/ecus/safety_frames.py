@@ -20,6 +20,9 @@ No noise is drawn here (the other messages' noise stream stays as it was).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 from gateway.j1939 import pgns
 from gateway.j1939.ids import build_id
 from replay.truck.ecus.frames import packer
@@ -36,8 +39,10 @@ DM1_NO_FAULT = bytes((0x00, 0xFF, 0x00, 0x00, 0x00, 0x00, 0xFF, 0xFF))  # lamps 
 class SafetyFrames:
     """Schedules and packs the messages above; ``due`` appends what is due by ``t``."""
 
-    def __init__(self, params: TruckParams, t0: float) -> None:
+    def __init__(self, params: TruckParams, t0: float,
+                 make: Callable[[float, int, bytes], Any]) -> None:
         self.params = params
+        self._make = make  # replay.truck.ecus.nodes.Frame
         e = params.engine
         self._ref_nm = e.reference_torque_nm
         self.ebc1 = packer("EBC1", ("AntiLockBrakingActive", "EBSBrakeSwitch",
@@ -55,7 +60,7 @@ class SafetyFrames:
         self.vep1 = packer("VEP1", ("BatteryPotentialPowerInput1",))
         pid = build_id
         # (next due time, period, identifier, maker)
-        self._sched: list[list] = [
+        self._sched: list[list[Any]] = [
             [t0 + 0.017, 0.100, pid(6, pgns.EBC1, BRAKES_SA), self._ebc1],
             [t0 + 0.009, 0.020, pid(3, pgns.ETC1, TRANSMISSION_SA), self._etc1],
             [t0 + 0.033, 0.100, pid(6, pgns.ERC1, RETARDER_SA), self._erc1],
@@ -69,12 +74,11 @@ class SafetyFrames:
              lambda st: self.vep1.pack((27.6,))],
         ]
 
-    def due(self, t: float, st: PlantState, out: list) -> None:
-        from replay.truck.ecus.nodes import Frame
-
+    def due(self, t: float, st: PlantState, out: list[Any]) -> None:
+        make = self._make
         for entry in self._sched:
             while entry[0] <= t:
-                out.append(Frame(entry[0], entry[2], entry[3](st)))
+                out.append(make(entry[0], entry[2], entry[3](st)))
                 entry[0] += entry[1]
 
     def _ebc1(self, st: PlantState) -> bytes:

@@ -621,7 +621,7 @@ def test_shift_in_progress_holds_torque(req, actual):
     sup, t = engaged()
     outs, t = run_until(sup, t, 50, lambda tt: fresh_state(tt, torque=actual), cmd(40.0))
     last = outs[-1].torque_pct
-    for k in range(30):
+    for _ in range(30):
         s = brake_state(t, shift=1)
         s.actual_torque_pct = Value(actual, t)
         out = sup.filter(t, s, cmd(req))

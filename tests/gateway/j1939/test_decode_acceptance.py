@@ -69,7 +69,9 @@ def test_normal_log_every_frame_accounted(normal_json: tuple[list[dict], str]) -
     c = d.counts
     assert c.frames == NORMAL_FRAMES == c.accounted()
     assert n == len(rows) == c.messages
-    assert c.transport > 0 and c.reassembled_decoded == sum(r["name"] == "EC1" for r in rows) + 32  # DM1s by BAM
+    dm1_by_bam = 32  # DM1s that arrive by BAM on this log
+    ec1 = sum(r["name"] == "EC1" for r in rows)
+    assert c.transport > 0 and c.reassembled_decoded == ec1 + dm1_by_bam
     # a multi-packet message appears once, when reassembled
     assert c.reassembled == d.transport.counts.events["completed"]
     s = d.state

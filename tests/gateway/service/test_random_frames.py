@@ -8,9 +8,9 @@ stays within its bound, RSS growth small), and no TSC1 frame the limits would re
 (torque and speed range, rate per slot, a valid checksum, only from the held address).
 
 The CI part pushes ``NPC_RANDOM_FRAMES`` frames (default 50,000, a few seconds); the full
-run of 10^6 frames is
-``NPC_RANDOM_FRAMES=1000000 .venv/bin/python -m pytest -q -s tests/gateway/service/test_random_frames.py``
-(it prints its figures).
+run of 10^6 frames (it prints its figures) is
+``NPC_RANDOM_FRAMES=1000000 .venv/bin/python -m pytest -q -s``
+``tests/gateway/service/test_random_frames.py``.
 """
 
 from __future__ import annotations
