@@ -85,8 +85,9 @@ def test_realtime_runner_paces_with_the_wall_clock() -> None:
     assert res.stop_reason == "time"
     assert res.wall_s >= 0.55  # paced: cannot run ahead of the clock
     assert res.sim_s == pytest.approx(0.6, abs=0.011)
-    # 4 claims + EEC1 every 20 ms after the 250 ms claim wait, plus the rest
-    assert 4 + 17 <= res.frames_sent <= 60
+    # 4 claims + EEC1 every 20 ms after the 250 ms claim wait, plus the rest (since issue
+    # 20 also ETC1 every 20 ms, EBC1/ERC1 every 100 ms and the slower engine messages)
+    assert 4 + 17 <= res.frames_sent <= 90
 
 
 def test_realtime_process_answers_tsc1_over_udp_multicast() -> None:
