@@ -184,6 +184,9 @@ def _summary(decoder: Any, frames: Any, err: TextIO) -> None:
     tp = decoder.transport.counts.nonzero()
     if tp:
         err.write("transport: " + ", ".join(f"{k}={v}" for k, v in tp.items()) + "\n")
+    if frames.non_data:
+        err.write(f"log ({frames.format}): non-data records skipped: " + ", ".join(
+            f"{k}={v}" for k, v in sorted(frames.non_data.items())) + "\n")
     if frames.bad_lines or frames.truncated:
         first = frames.bad_samples[0] if frames.bad_samples else None
         err.write(

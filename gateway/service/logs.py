@@ -9,7 +9,10 @@ candump text, with or without the leading timestamp:
 Identifiers with more than three hex digits are 29-bit. A line that is neither is
 counted in ``bad_lines`` and skipped; files that cannot be opened raise InputFormatError.
 Every other extension (.asc .blf .trc .csv .mf4 .db, and .mcap through the entry point of
-the MCAP part) goes to ``can.LogReader``.
+the MCAP part) goes to ``can.LogReader``, except that a ``.csv`` is sniffed first (python-can
+CSV, Vehicle Spy CSV read here, Vector CSV refused in one line: see ``log_formats``) and a
+``.trc``'s non-data records are counted in ``non_data``. A file python-can cannot read
+fails with one line naming the format it was read as and the supported formats.
 """
 
 from __future__ import annotations
@@ -19,11 +22,12 @@ import logging
 import re
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import can
 
 from gateway.errors import InputFormatError
+from gateway.service import log_formats
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +64,8 @@ class LogFrames:
         self.bad_lines = 0
         self.bad_samples: list[tuple[int, str]] = []
         self.truncated: str | None = None  # why a binary log stopped early
+        self.non_data: dict[str, int] = {}  # .trc records that are not frames, per type
+        self.format = "candump text"
         suffixes = [s.lower() for s in self.path.suffixes]
         self._gz = bool(suffixes) and suffixes[-1] == ".gz"
         if self._gz:
@@ -110,13 +116,52 @@ class LogFrames:
                 raise InputFormatError(f"cannot read log {self.path}: {exc}") from exc
 
     # -- python-can formats ------------------------------------------------------------
-    def _read_python_can(self) -> Iterator[can.Message]:
+    def _open_python_can(self) -> Any:
+        suffix = self.path.suffix.lower()
+        self.format = f"{suffix or 'no extension'} (python-can)"
+        if suffix == ".csv":
+            self.format = log_formats.sniff_csv(self.path)
+            if self.format == log_formats.VECTOR_CSV:
+                raise log_formats.unsupported(
+                    self.path, self.format, "export the measurement as .asc or .blf")
+            if self.format == log_formats.VEHICLE_SPY_CSV:
+                return None
         try:
-            reader = can.LogReader(self.path)
-        except (ValueError, ImportError, OSError) as exc:
-            raise InputFormatError(f"cannot read log {self.path}: {exc}") from exc
+            if suffix == ".trc":
+                self.format = "PEAK TRC"
+                return log_formats.CountingTRCReader(self.path)
+            return can.LogReader(self.path)
         except Exception as exc:  # a reader failing on a damaged header
-            raise InputFormatError(f"cannot read log {self.path}: {exc}") from exc
+            raise self._format_error(exc) from exc
+
+    def _format_error(self, exc: BaseException) -> InputFormatError:
+        return InputFormatError(
+            f"cannot read log {self.path}: not a readable {self.format} log "
+            f"({type(exc).__name__}: {exc}); supported formats: {log_formats.SUPPORTED}")
+
+    def _read_vehicle_spy(self) -> Iterator[can.Message]:
+        spy = log_formats.VehicleSpyCsv(self.path)
+        try:
+            for msg in spy:
+                self.frames += 1
+                yield msg
+        finally:
+            self.bad_lines += spy.bad_lines
+            self.bad_samples.extend(spy.bad_samples[: MAX_BAD_SAMPLES])
+
+    def _read_python_can(self) -> Iterator[can.Message]:
+        reader = self._open_python_can()
+        if reader is None:
+            yield from self._read_vehicle_spy()
+            return
+        try:
+            yield from self._iterate_reader(reader)
+        finally:
+            non_data = getattr(reader, "non_data", None)
+            if non_data:
+                self.non_data = dict(non_data)
+
+    def _iterate_reader(self, reader: Any) -> Iterator[can.Message]:
         with reader:
             it = iter(reader)
             while True:
@@ -126,7 +171,7 @@ class LogFrames:
                     return
                 except Exception as exc:  # damaged content: stop, count, say why
                     if self.frames == 0:
-                        raise InputFormatError(f"cannot read log {self.path}: {exc}") from exc
+                        raise self._format_error(exc) from exc
                     self.bad_lines += 1
                     self.truncated = f"{type(exc).__name__}: {exc}"
                     log.warning("%s: stopped after %d frames: %s", self.path, self.frames, exc)
