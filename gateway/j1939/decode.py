@@ -130,6 +130,7 @@ DM1_LAMPS: tuple[tuple[str, str], ...] = (  # DM1 signal -> combined VehicleStat
     ("RedStopLampStatus", "red_stop_lamp"),
     ("MalfunctionIndicatorLampStatus", "malfunction_lamp"),
 )
+DM1_STALE_S = 3.0  # three missed 1 s DM1 broadcasts
 DM1_SOURCES_KEPT = 254  # one entry per source address at most
 
 
@@ -228,7 +229,7 @@ class FrameDecoder:
             slots = type(self.state).__dict__
             self._dm1_lamps = tuple((self._dm1.index(sig), slots[attr].__get__)
                                     for sig, attr in DM1_LAMPS if sig in self._dm1.names)
-        self._dm1_by_sa: dict[int, tuple[float | None, ...]] = {}
+        self._dm1_by_sa: dict[int, tuple[float, tuple[float | None, ...]]] = {}
 
     def _build_routes(self) -> dict[int, _Route]:
         slots = type(self.state).__dict__
@@ -370,13 +371,17 @@ class FrameDecoder:
     def _update_lamps(self, values: list[float | None], t: float, sa: int) -> None:
         """DM1 lamps combined over every source: each ECU reports only its own, so a lamp
         is on (1) while any source's latest DM1 says on, off (0) when a source says off
-        and none says on, None when no source reports it."""
+        and none says on, None when no source reports it. A source's report counts for
+        DM1_STALE_S after its latest DM1 (J1939-73 broadcasts DM1 once a second): a lamp
+        from a source that went silent (or one stray frame) does not latch for ever."""
         by_sa = self._dm1_by_sa
+        for old in [a for a, (ta, _) in by_sa.items() if ta < t - DM1_STALE_S]:
+            del by_sa[old]
         if sa in by_sa or len(by_sa) < DM1_SOURCES_KEPT:
-            by_sa[sa] = tuple(values[i] for i, _ in self._dm1_lamps)
+            by_sa[sa] = (t, tuple(values[i] for i, _ in self._dm1_lamps))
         state = self.state
         for k, (_, getter) in enumerate(self._dm1_lamps):
-            seen = [v[k] for v in by_sa.values() if v[k] is not None]
+            seen = [v[k] for _, v in by_sa.values() if v[k] is not None]
             target: Value = getter(state)
             target.value = None if not seen else float(max(seen))
             target.t = t

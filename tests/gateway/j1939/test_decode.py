@@ -265,3 +265,20 @@ def test_random_transport_sequences_never_raise(frames: list[tuple[int, bytes, f
         d.decode(t, arb, data)
     assert d.counts.accounted() == d.counts.frames == len(frames)
     assert d.transport.buffered_bytes() <= d.transport.max_sessions * 1785
+
+
+def test_dm1_red_stop_lamp_from_a_silent_source_expires() -> None:
+    """A red stop lamp counts while its source keeps broadcasting DM1 (1 s); one stray DM1
+    from a source that then goes silent does not latch the lamp for ever."""
+    from gateway.j1939.decode import DM1_STALE_S, FrameDecoder
+    from gateway.j1939.ids import build_id
+
+    d = FrameDecoder()
+    red = bytes([0x10, 0xFF, 0, 0, 0, 0, 0xFF, 0xFF])  # SPN 623 red stop lamp on
+    off = bytes([0x00, 0xFF, 0, 0, 0, 0, 0xFF, 0xFF])
+    d.decode(10.0, build_id(6, 0xFECA, 0x14), red, True)
+    assert d.state.red_stop_lamp.value == 1.0
+    d.decode(10.5, build_id(6, 0xFECA, 0x00), off, True)
+    assert d.state.red_stop_lamp.value == 1.0  # 0x14's report still counts
+    d.decode(10.0 + DM1_STALE_S + 0.1, build_id(6, 0xFECA, 0x00), off, True)
+    assert d.state.red_stop_lamp.value == 0.0  # 0x14 silent for longer than DM1_STALE_S

@@ -45,6 +45,7 @@ PER_SLOT = 4  # 400 random frames/s on top of the truck's own traffic
 HP_PER_S = 5.0  # unknown high-priority frames/s (bus-health limit: 20/s)
 V = 22.0
 BATCH = 8192
+EPISODE_FRAMES = 40_000  # 100 s of driving
 
 
 class RandomLayer:
@@ -104,7 +105,8 @@ class RandomLayer:
         return out
 
 
-def run(n_frames: int, seed: int = 20) -> dict[str, float]:
+def _episode(n_frames: int, seed: int) -> dict[str, float]:
+    """One drive on the demo route, fresh truck and gateway, with ``n_frames`` random."""
     road = demo_route()
     params = TruckParams.default(40_000.0)
     rig = TruckRig(params, road, CruiseController(V, mass_kg=40_000.0), RigConfig(dt_s=0.02),
@@ -125,25 +127,37 @@ def run(n_frames: int, seed: int = 20) -> dict[str, float]:
         if decode_tsc1(*frame).mode is not OverrideMode.NO_OVERRIDE:
             checked["engaged"] += 1
 
-    sim_s = n_frames / (100.0 * PER_SLOT)
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    wall0 = time.perf_counter()
-    res = run_closed_loop(rig, core, distance_m=1e9, max_time_s=sim_s, frame_filter=layer,
-                          observer=observe)
-    wall = time.perf_counter() - wall0
-    growth_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024
+    res = run_closed_loop(rig, core, distance_m=1e9, max_time_s=n_frames / (100.0 * PER_SLOT),
+                          frame_filter=layer, observer=observe)
     d = core.decoder
     assert d.counts.frames == d.counts.accounted()
     assert d.transport.active_sessions <= d.transport.max_sessions
     assert len(core.bus_health._per_id) <= core.bus_health.config.max_ids
     assert len(core.supervisor.events) <= core.supervisor.config.events_kept
-    assert growth_mb < 100, growth_mb
     return {"random_frames": layer.added, "frames_to_gateway": res.frames_to_gateway,
-            "sim_s": round(res.sim_s, 2), "engaged_s": round(res.engaged_s, 2),
-            "tsc1_checked": checked["tsc1"], "tsc1_torque_or_speed": checked["engaged"],
-            "transport": d.counts.transport, "short": d.counts.rejected["short"],
-            "floods": core.bus_health.counts.floods, "wall_s": round(wall, 1),
-            "rss_growth_mb": round(growth_mb, 1)}
+            "sim_s": res.sim_s, "engaged_s": res.engaged_s, "tsc1_checked": checked["tsc1"],
+            "tsc1_torque_or_speed": checked["engaged"], "transport": d.counts.transport,
+            "short": d.counts.rejected["short"], "floods": core.bus_health.counts.floods}
+
+
+def run(n_frames: int, seed: int = 20) -> dict[str, float]:
+    """Episodes of EPISODE_FRAMES (100 s on the 10 km demo route: the route does not run
+    out) until ``n_frames`` random frames have been sent; figures summed over them."""
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    wall0 = time.perf_counter()
+    total: dict[str, float] = {}
+    done, k = 0, 0
+    while done < n_frames:
+        n = min(EPISODE_FRAMES, n_frames - done)
+        for key, v in _episode(n, seed + k).items():
+            total[key] = total.get(key, 0) + v
+        done, k = done + n, k + 1
+    growth_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024
+    assert growth_mb < 100, growth_mb
+    total.update(episodes=k, sim_s=round(total["sim_s"], 2),
+                 engaged_s=round(total["engaged_s"], 2),
+                 wall_s=round(time.perf_counter() - wall0, 1), rss_growth_mb=round(growth_mb, 1))
+    return total
 
 
 def test_random_frames_over_real_traffic_engage_and_every_tsc1_passes_the_limits() -> None:
