@@ -14,7 +14,7 @@ no exception, memory bounded.
 
 CI runs ``NPC_RANDOM_LOOP_FRAMES`` random frames (default 20,000, a few seconds); the long
 run of 10^6 random frames (it prints its figures):
-``NPC_RANDOM_LOOP_FRAMES=1000000 .venv/bin/python -m pytest -q -s``
+``NPC_RANDOM_LOOP_FRAMES=1000000 .venv/bin/python -m pytest -q -s --timeout 0``
 ``tests/gateway/service/test_random_frames_closed_loop.py``.
 """
 
