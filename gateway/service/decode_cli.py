@@ -176,9 +176,17 @@ def _summary(decoder: Any, frames: Any, err: TextIO) -> None:
         f"unknown PGN {c.reassembled_unknown_pgn}); messages out {c.messages}; "
         f"TSC1 checksum failures {c.checksum_failed}\n"
     )
+    if c.short_by_pgn:
+        names = {m.pgn: m.name for m in decoder.table}
+        err.write("short frames (DLC below the PG length) per PGN: " + ", ".join(
+            f"{names.get(pgn, '?')} ({pgn})={n}" for pgn, n in sorted(c.short_by_pgn.items()))
+            + "\n")
     tp = decoder.transport.counts.nonzero()
     if tp:
         err.write("transport: " + ", ".join(f"{k}={v}" for k, v in tp.items()) + "\n")
+    if frames.non_data:
+        err.write(f"log ({frames.format}): non-data records skipped: " + ", ".join(
+            f"{k}={v}" for k, v in sorted(frames.non_data.items())) + "\n")
     if frames.bad_lines or frames.truncated:
         first = frames.bad_samples[0] if frames.bad_samples else None
         err.write(

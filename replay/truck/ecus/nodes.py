@@ -31,6 +31,7 @@ from gateway.j1939.ids import build_id
 from gateway.j1939.tsc1 import encode_tsc1
 from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
 from replay.truck.ecus.frames import packer
+from replay.truck.ecus.safety_frames import SafetyFrames
 from replay.truck.params import TruckParams
 from replay.truck.plant import PlantState
 
@@ -67,6 +68,8 @@ class EcuConfig:
     # the transmission asks the engine for speed control by TSC1 (10 ms) while it shifts
     # and releases it afterwards, counter/checksum N/A as the reference truck's does
     transmission_tsc1: bool = True
+    # the brake, transmission, retarder, diagnostic and world-condition messages
+    safety_frames: bool = True
     noise: bool = True
     seed: int = 0
     odometer0_m: float = 412_345_000.0  # the truck's total distance at key-on
@@ -224,6 +227,9 @@ class TruckEcus:
         self._pending: list[Frame] = []  # BAM data packets not yet due
         self._tsc1_next = -1.0  # next transmission TSC1 while shifting
         self._tsc1_active = False
+        # EBC1, ETC1, ERC1, DM1, AMB, CVW, EEC3, ET1, IC1, VEP1 (replay.truck.ecus.safety_frames)
+        self.safety = (SafetyFrames(params, start_t + CLAIM_WAIT_S, Frame)
+                       if cfg.safety_frames else None)
 
     def _make_packers(self) -> None:
         """One DBC packer per broadcast message, for the signals the ECUs fill."""
@@ -310,7 +316,8 @@ class TruckEcus:
 
         One step per message group, in this order (it fixes the frames' order on the bus
         and the noise draws): the periodic messages of ``_broadcasts``, the
-        transmission's TSC1 while it shifts, EC1 by BAM. Runs every simulated tick: the
+        transmission's TSC1 while it shifts, the safety and condition messages
+        (``safety_frames``), EC1 by BAM. Runs every simulated tick: the
         due checks are inline, so a message with nothing due costs no call.
         """
         self._cruise = (cruise_set_mps, cruise_enabled)
@@ -319,6 +326,8 @@ class TruckEcus:
                 send(t, st, out)
         if self.cfg.transmission_tsc1 and (st.shifting or self._tsc1_active):
             self._transmission_tsc1(t, st, out)
+        if self.safety is not None:
+            self.safety.due(t, st, out)
         if self._ec1.next_t <= t:
             self._announce_ec1(t)
         if self._pending and self._pending[0].t <= t:

@@ -173,7 +173,7 @@ def test_rejections_are_counted() -> None:
     assert d.decode(0.0, 0x0CF00400, bytes(12)) is None
     assert d.decode_message(can.Message(arbitration_id=1, is_error_frame=True)) is None
     assert d.decode_message(can.Message(arbitration_id=0x0CF00400, is_remote_frame=True)) is None
-    assert d.decode(0.0, 0x18FEDF00, bytes(8)) is None  # PGN not in the DBC
+    assert d.decode(0.0, 0x18FEDE00, bytes(8)) is None  # PGN not in the DBC
     c = d.counts
     assert c.rejected == {
         "not_extended": 1,
@@ -182,15 +182,30 @@ def test_rejections_are_counted() -> None:
         "too_long": 1,
         "error_frame": 1,
         "remote_frame": 1,
+        "short": 0,
     }
     assert c.unknown_pgn == 1 and c.frames == 8 and c.accounted() == 8
 
 
-def test_short_frame_decodes_what_it_carries() -> None:
+def test_short_frame_of_an_8_byte_pg_is_rejected_per_pgn_and_refreshes_nothing() -> None:
+    """J1939-21: an 8-byte parameter group with DLC < 8 is malformed (issue 20, item 3)."""
     d = decoder()
-    m = d.decode(0.0, 0x0CF00400, EEC1[:5])
-    assert m is not None and m.signals["EngineSpeed"] == pytest.approx(1531.625)
-    assert m.signals["SourceAddressOfControllingDevice"] is None
+    assert d.decode(1.0, 0x0CF00400, EEC1) is not None
+    fresh_t = d.state.engine_speed_rpm.t
+    for n in range(1, 8):
+        assert d.decode(2.0 + n, 0x0CF00400, EEC1[:n]) is None
+    # the flood of issue 20: identifier 0 (TSC1 from SA 0) with 3 data bytes
+    for k in range(5):
+        assert d.decode(10.0 + k, 0x00000000, bytes(3)) is None
+    c = d.counts
+    assert c.rejected["short"] == 12 and c.decoded == 1
+    assert c.short_by_pgn == {pgns.EEC1: 7, pgns.TSC1: 5}
+    assert c.as_dict()["short_by_pgn"] == {"0": 5, "61444": 7}
+    assert d.state.engine_speed_rpm.t == fresh_t  # freshness untouched
+    assert d.validity.last_rx(pgns.EEC1) == 1.0
+    assert c.frames == c.accounted()
+    # a PG defined shorter than 8 bytes (RQST, 3) decodes at its own length
+    assert d.decode(20.0, 0x18EAFF27, b"\x00\xee\x00") is not None
 
 
 def test_decode_message_and_state_object_identity() -> None:
@@ -250,3 +265,20 @@ def test_random_transport_sequences_never_raise(frames: list[tuple[int, bytes, f
         d.decode(t, arb, data)
     assert d.counts.accounted() == d.counts.frames == len(frames)
     assert d.transport.buffered_bytes() <= d.transport.max_sessions * 1785
+
+
+def test_dm1_red_stop_lamp_from_a_silent_source_expires() -> None:
+    """A red stop lamp counts while its source keeps broadcasting DM1 (1 s); one stray DM1
+    from a source that then goes silent does not latch the lamp for ever."""
+    from gateway.j1939.decode import DM1_STALE_S, FrameDecoder
+    from gateway.j1939.ids import build_id
+
+    d = FrameDecoder()
+    red = bytes([0x10, 0xFF, 0, 0, 0, 0, 0xFF, 0xFF])  # SPN 623 red stop lamp on
+    off = bytes([0x00, 0xFF, 0, 0, 0, 0, 0xFF, 0xFF])
+    d.decode(10.0, build_id(6, 0xFECA, 0x14), red, True)
+    assert d.state.red_stop_lamp.value == 1.0
+    d.decode(10.5, build_id(6, 0xFECA, 0x00), off, True)
+    assert d.state.red_stop_lamp.value == 1.0  # 0x14's report still counts
+    d.decode(10.0 + DM1_STALE_S + 0.1, build_id(6, 0xFECA, 0x00), off, True)
+    assert d.state.red_stop_lamp.value == 0.0  # 0x14 silent for longer than DM1_STALE_S
