@@ -64,3 +64,22 @@ def integrate(
     if v_new < 0.0:
         v_new = 0.0
     return v_new, 0.5 * (v + v_new) * dt
+
+
+YAW_CD_PER_DEG = 0.03  # Cd rise per degree of yaw (wind-averaged Cd about +15 %)
+YAW_CD_MAX_DEG = 15.0  # beyond this the rise is held (a coarse model of stall)
+
+
+def wind_drag(k_air: float, v: float, head: float, cross: float) -> tuple[float, float]:
+    """Air drag with wind in the integrator's form ``F = k_lin * v * v_new + f_wind``.
+
+    The drag uses the air speed along the truck ``u = v + head`` (``F = k |u| u``,
+    linearised about the old speed like the still-air drag), its coefficient raised by
+    the yaw angle ``atan(|cross| / |u|)``. -> (k_lin, f_wind [N])."""
+    u = v + head
+    k = k_air
+    if cross != 0.0:
+        yaw = math.degrees(math.atan2(abs(cross), abs(u)))
+        k *= 1.0 + YAW_CD_PER_DEG * (yaw if yaw < YAW_CD_MAX_DEG else YAW_CD_MAX_DEG)
+    a = k * abs(u)
+    return (a / v if v > 1e-3 else 0.0), a * head

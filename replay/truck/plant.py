@@ -34,10 +34,11 @@ import numpy as np
 
 from gateway.errors import ConfigError
 from gateway.j1939.tsc1_types import OverrideMode
-from replay.truck.dynamics import Dynamics, integrate
+from replay.truck.dynamics import Dynamics, integrate, wind_drag
 from replay.truck.engine import DemandSource, Engine, EngineDemand, TorqueMode
 from replay.truck.gearbox import Gearbox
 from replay.truck.params import G, TruckParams
+from replay.truck.world import TripWorld
 
 __all__ = [
     "DemandSource",
@@ -210,6 +211,7 @@ class Plant:
         s0: float = 0.0,
         gear0: int | None = None,
         road_sample_m: float = 1.0,
+        world: TripWorld | None = None,
     ) -> None:
         if v0 < 0.0 or not math.isfinite(v0):
             raise ConfigError(f"initial speed must be >= 0 m/s, got {v0}")
@@ -225,6 +227,10 @@ class Plant:
         self.v = float(v0)
         self.fuel_l = 0.0
         self._p_aux = params.aux_power_kw * 1000.0
+        self._p_aux_base = self._p_aux
+        # the trip's conditions along the route (wet road, wind, air, auxiliaries);
+        # None: still, dry, standard air (``replay.truck.world``)
+        self.world = world
         self._lhv_j_per_g = params.fuel_lhv_mj_per_kg * 1000.0
         self._rho = params.fuel_density_kg_m3
         self._ref = params.engine.reference_torque_nm
@@ -322,6 +328,8 @@ class Plant:
         retarder = 0.0 if retarder < 0.0 else (1.0 if retarder > 1.0 else float(retarder))
         v = self.v
         slope = self._road.slope_at(self.s)
+        if self.world is not None:
+            self._p_aux = self._p_aux_base * self.world.aux[self.world.index(self.s)]
         self.gearbox.advance(dt)
         n_wheel = self._settle_gear(v, slope)
         target, mode, driver_nm = self.engine.resolve(
@@ -336,7 +344,7 @@ class Plant:
                                                             clutch_pressed)
         f = self._forces(v, slope, t_wheel, brake, retarder)
         m_eq = self.dyn.equivalent_mass(e[7])
-        v_new, ds = integrate(v, dt, m_eq, f[5], self.dyn.k_air)
+        v_new, ds = integrate(v, dt, m_eq, f[5], f[6])
         self._book(dt, v, v_new, ds, m_eq, e, f, gear_loss_w, axle_loss_w)
         self.fuel_l += fuel / self._rho * dt / 3600.0
         self.t += dt
@@ -468,10 +476,21 @@ class Plant:
     def _forces(
         self, v: float, slope: float, t_wheel: float, brake: float, retarder: float
     ) -> _Forces:
-        """Longitudinal forces [N] but air drag (the integrator takes that exactly)."""
+        """Longitudinal forces [N] but the air drag's implicit part (the integrator takes
+        that exactly), and that part's coefficient: in still air ``dyn.k_air``, with the
+        trip's world the wet road's rolling resistance and the wind (whose constant part
+        joins the other forces: ``replay.truck.dynamics.wind_drag``)."""
         dyn = self.dyn
         m = dyn.m
-        f_roll = m * G * self.params.c_rr * math.cos(slope) if v > 0.0 else 0.0
+        c_rr = self.params.c_rr
+        k_air = dyn.k_air
+        f_wind = 0.0
+        w = self.world
+        if w is not None:
+            i = w.index(self.s)
+            c_rr *= w.crr[i]
+            k_air, f_wind = wind_drag(k_air * w.k_air[i], v, w.head[i], w.cross[i])
+        f_roll = m * G * c_rr * math.cos(slope) if v > 0.0 else 0.0
         f_grade = m * G * math.sin(slope)
         f_trac = t_wheel / self.params.wheel_radius_m
         f_brake = dyn.brake_force(brake)
@@ -481,7 +500,9 @@ class Plant:
         else:  # standstill: the brakes hold up to their force, no rolling backwards
             push = f_trac - f_grade
             f_other = push - f_brake if push > f_brake else min(push, 0.0)
-        return f_trac, f_roll, f_grade, f_brake, f_ret, f_other
+        if w is not None:
+            f_other -= f_wind
+        return f_trac, f_roll, f_grade, f_brake, f_ret, f_other, k_air, f_wind
 
     def _book(
         self, dt: float, v: float, v_new: float, ds: float, m_eq: float, e: _EngineStep,
@@ -490,7 +511,7 @@ class Plant:
         """The energy ledger of one step."""
         led = self.energy
         rpm, t_e, fuel, _, _, _, clutch_loss_w, overall = e
-        f_trac, f_roll, f_grade, f_brake, f_ret, f_other = f
+        f_trac, f_roll, f_grade, f_brake, f_ret, f_other, k_air, f_wind = f
         omega_e = rpm * RPM_TO_RAD
         if overall is None:  # declutched: the engine's inertia is not in m_eq
             w_prev = self.rpm * RPM_TO_RAD
@@ -506,10 +527,10 @@ class Plant:
         led.axle_loss += axle_loss_w * dt
         led.clutch_loss += clutch_loss_w * dt
         led.wheel += f_trac * ds
-        f_air = self.dyn.k_air * v * v_new
+        f_air = k_air * v * v_new  # the implicit part; the wind's constant part is f_wind
         if v_new > 0.0 or v > 0.0:
             # when the speed was clamped at 0 the ledger books the stop to the brakes
-            led.air += f_air * ds
+            led.air += (f_air + f_wind) * ds
             led.rolling += f_roll * ds
             led.grade += f_grade * ds
             led.retarder += f_ret * ds
@@ -526,5 +547,7 @@ class Plant:
 # plant steps every 10 ms of simulated time, and a tuple is the cheapest record.
 _EngineStep = tuple[float, float, float, int, float, float, float, float | None]
 # Longitudinal forces of one step [N] (air drag is the integrator's): traction, rolling,
-# grade, brake, retarder, and their sum as the integrator takes it (standstill hold applied).
-_Forces = tuple[float, float, float, float, float, float]
+# grade, brake, retarder, and their sum as the integrator takes it (standstill hold and the
+# wind's constant part applied); then the drag's implicit coefficient [N s^2/m^2] and the
+# wind's constant drag [N] (0 in still air).
+_Forces = tuple[float, float, float, float, float, float, float, float]

@@ -26,6 +26,7 @@ from replay.truck.ecus.tsc1 import Tsc1Arbiter
 from replay.truck.engine import DemandSource
 from replay.truck.params import TruckParams
 from replay.truck.plant import Plant, PlantState, Road
+from replay.truck.world import TripWorld
 
 _frame_time = itemgetter(0)
 _CONTROL_MODES = (OverrideMode.SPEED_CONTROL, OverrideMode.TORQUE_CONTROL)
@@ -72,10 +73,11 @@ class TruckRig:
         v0: float = 0.0,
         s0: float = 0.0,
         start_t: float = 0.0,
+        world: TripWorld | None = None,
     ) -> None:
         self.cfg = cfg = config or RigConfig()
         self.params = params
-        self.plant = Plant(params, road, v0=v0, s0=s0)
+        self.plant = Plant(params, road, v0=v0, s0=s0, world=world)
         self.controller = controller
         self.arbiter = Tsc1Arbiter(
             own_sa=ENGINE_SA,

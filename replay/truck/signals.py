@@ -170,7 +170,7 @@ def decoded_series(
     # LFE1
     tl = times("lfe1")
     fuel = np.interp(tl, tr.t, tr.fuel_rate_lph)
-    fuel = np.where(fuel > 0, fuel * (1.0 + n(tl, cfg.fuel_sigma_rel)), 0.0)
+    fuel = np.where(fuel > 0, fuel * cfg.fuel_rate_scale * (1.0 + n(tl, cfg.fuel_sigma_rel)), 0.0)
     out["lfe1_fuel_rate_lph"] = _q("lfe1_fuel_rate_lph", fuel)
     # CCVS1 from the engine (speed, cruise) and from the cab controller (switches)
     tc = times("ccvs1")

@@ -20,6 +20,7 @@ from gateway.errors import ConfigError
 from replay.truck.cruise import Controller
 from replay.truck.params import TruckParams
 from replay.truck.plant import EnergyLedger, Plant, PlantState, Road
+from replay.truck.world import TripWorld
 
 TRACE_FIELDS: tuple[str, ...] = (
     "t", "s", "v", "a", "gear", "selected_gear", "engine_rpm", "torque_nm", "torque_pct",
@@ -87,6 +88,7 @@ def simulate(
     s0: float = 0.0,
     max_time_s: float | None = None,
     plant: Plant | None = None,
+    world: TripWorld | None = None,
 ) -> Trace:
     """Drive ``distance_m`` metres (or until ``max_time_s``, default distance at
     3 m/s mean plus one hour). Returns the trace with one row per step (the first
@@ -95,7 +97,7 @@ def simulate(
         raise ConfigError(f"distance must be > 0 m, got {distance_m}")
     if not dt > 0.0:
         raise ConfigError(f"time step must be > 0 s, got {dt}")
-    plant = plant or Plant(params, road, v0=v0, s0=s0)
+    plant = plant or Plant(params, road, v0=v0, s0=s0, world=world)
     if max_time_s is None:
         max_time_s = distance_m / 3.0 + 3600.0
     n_max = int(max_time_s / dt) + 2

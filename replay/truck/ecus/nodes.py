@@ -76,6 +76,14 @@ class EcuConfig:
     fuel_sigma_rel: float = 0.01
     altitude_sigma_m: float = 0.5
     pitch_sigma_deg: float = 0.12
+    # the trip's world as the ECUs report it (``replay.truck.world.TripConditions``):
+    # LFE1's fuel rate is the true rate x this scale (an ECU's report is off by -5..+7 %);
+    # the engine's own gross-mass estimate (CVW, PGN 65136) and ambient temperature /
+    # barometric pressure (AMB, PGN 65269) for the ECUs to broadcast (None: not known)
+    fuel_rate_scale: float = 1.0
+    gross_mass_estimate_kg: float | None = None
+    ambient_c: float | None = None
+    baro_kpa: float | None = None
 
 
 class _Noise:
@@ -348,12 +356,14 @@ class TruckEcus:
             p.next_t += p.period
         p = self._lfe1
         while p.next_t <= t:
-            fuel = st.fuel_rate_lph * (1.0 + cfg.fuel_sigma_rel * nz()) if st.fuel_rate_lph else 0.0
+            fuel = (st.fuel_rate_lph * cfg.fuel_rate_scale * (1.0 + cfg.fuel_sigma_rel * nz())
+                    if st.fuel_rate_lph else 0.0)
             kmh = st.v * KMH_PER_MPS
             inst = kmh / fuel if fuel > 0.05 else 1e9  # clamped to the top valid value
             if self._trip0 is None:
                 self._trip0 = st.s
-            avg = (st.s - self._trip0) / 1000.0 / st.fuel_l if st.fuel_l > 1e-3 else None
+            avg = ((st.s - self._trip0) / 1000.0 / (st.fuel_l * cfg.fuel_rate_scale)
+                   if st.fuel_l > 1e-3 else None)
             out.append(Frame(p.next_t, p.arbitration_id, self.lfe1.pack((fuel, inst, avg))))
             p.next_t += p.period
         p = self._ccvs1
