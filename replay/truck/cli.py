@@ -21,6 +21,7 @@ import json
 import logging
 import math
 import signal
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +104,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     p.add_argument("--no-noise", action="store_true", help="exact sensor values")
     p.add_argument("--json", action="store_true", help="JSON summary as the last line")
+    add_world_argument(p)
     add_bus_arguments(p)
     p.set_defaults(func=run_sim)
 
@@ -139,8 +141,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--trips", type=str, default=None, help="only these trip ids, e.g. 0,3,5 (default all)"
     )
     f.add_argument("--dry-run", action="store_true", help="print the plan and exit")
+    add_world_argument(f)
     f.add_argument("--json", action="store_true", help="JSON summary as the last line")
     f.set_defaults(func=run_fleet)
+
+
+def add_world_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--world", type=float, default=1.0, metavar="K",
+                   help="spread scale of the trip conditions (replay.truck.world): 0 = every "
+                   "truck as the PCC assumes it but the mass, 1 = public figures (default), "
+                   "2 = harsh")
 
 
 def load_truck(spec: str, mass_kg: float) -> Any:
@@ -182,6 +192,7 @@ def run_sim(args: argparse.Namespace) -> int:
     from replay.truck.rig import RigConfig, TruckRig
     from replay.truck.runners import run_realtime, run_simulated
     from replay.truck.scenarios import DEMO, index
+    from replay.truck.world import draw_conditions
 
     if args.list_roads:
         for e in index():
@@ -227,7 +238,10 @@ def run_sim(args: argparse.Namespace) -> int:
             eec1_period_s=args.eec1_ms / 1000.0, seed=args.seed, noise=not args.no_noise
         ),
     )
-    rig = TruckRig(params, road, controller, cfg, v0=v0)
+    cond = draw_conditions(args.world, args.seed, args.seed, gross_mass_kg=params.gross_mass_kg)
+    params = cond.apply(params)
+    cfg = replace(cfg, ecus=cond.ecu_config(cfg.ecus))
+    rig = TruckRig(params, road, controller, cfg, v0=v0, world=cond.along(road))
     if v0 > 0 and isinstance(controller, CruiseController):
         controller.reset(rig.steady_torque_pct())  # rolling start: cruise already holding v0
     stats = _TopGearStats(rig, params.gearbox.n_gears)
@@ -252,6 +266,7 @@ def run_sim(args: argparse.Namespace) -> int:
             "set_speed_kmh": args.set_speed,
             "mode": "realtime" if args.realtime else "fast",
             "tsc1_faults": len(rig.arbiter.faults),
+            "world": cond.to_dict(),
         }
     )
     if monitor is not None:

@@ -154,3 +154,16 @@ def test_realtime_process_answers_tsc1_over_udp_multicast() -> None:
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["mode"] == "realtime" and summary["frames_received"] > 50
     assert controlled and controlled.count(0x27) > 0.5 * len(controlled)
+
+
+def test_world_conditions_in_the_json(capsys) -> None:
+    args = ("--road", "crest", "--distance", "2000", "--seed", "3")
+    k0 = sim_json(capsys, *args, "--world", "0")
+    k1 = sim_json(capsys, *args)  # K = 1 is the default
+    k1b = sim_json(capsys, *args, "--world", "1")
+    assert k0["world"]["k"] == 0.0 and k0["world"]["c_rr_factor"] == pytest.approx(1.0)
+    assert k0["world"]["wind_mean_mps"] == 0.0
+    assert k1["world"] == k1b["world"] and k1["fuel_l"] == k1b["fuel_l"]
+    assert k1["world"]["tyre_class"] in "BCDE" and k1["world"]["ecu_mass_kg"] > 0
+    assert k1["fuel_l"] != k0["fuel_l"]
+    assert main(["sim", "--road", "flat", "--world", "-1"]) == 2

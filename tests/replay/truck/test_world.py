@@ -230,9 +230,9 @@ def test_distributions_at_k1() -> None:
     amb = np.array([c.ambient_c for c in cs])
     assert amb.min() >= -20.0 and amb.max() <= 35.0
     rho = np.array([c.air_density for c in cs])
-    assert 0.85 <= rho.min() and rho.max() <= 1.45
+    assert rho.min() >= 0.85 and rho.max() <= 1.45
     aux = np.array([c.aux_factor for c in cs])
-    assert 0.65 <= aux.min() and aux.max() <= 1.5  # 4.4 kW x: 3-7 % of the fuel
+    assert aux.min() >= 0.65 and aux.max() <= 1.5  # 4.4 kW x: 3-7 % of the fuel
 
 
 def test_k_scales_the_spread() -> None:
