@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -42,7 +43,13 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
                    help="fuel-over-speed least-squares fit read at 21.5 m/s (default auto: "
                         "quadratic with >= 5 target speeds, else linear)")
     p.add_argument("--mass-error-pct", type=float, default=8.5,
-                   help="mean error of the PCC's mass estimate (default 8.5 %%)")
+                   help="mean error of the ECU's mass estimate the PCC reads (default 8.5 %%)")
+    p.add_argument("--world", type=float, default=1.0, metavar="K",
+                   help="spread scale of the trip conditions (replay.truck.world): 0 = every "
+                   "truck as the PCC assumes it but the mass, 1 = public figures (default), "
+                   "2 = harsh")
+    p.add_argument("--extrapolation", action="store_true",
+                   help="the loads outside the fleet's range (52 t) instead of 17-45 t")
     p.add_argument("--vecto", action="store_true",
                    help="also the VECTO Long Haul 10 km windows (reported separately)")
     p.add_argument("--vecto-only", action="store_true", help="only the VECTO windows")
@@ -78,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     bad = [m for m in methods if m not in ev.METHODS]
     if bad:
         raise ConfigError(f"unknown method(s) {', '.join(bad)}; known: {', '.join(ev.METHODS)}")
+    if not (math.isfinite(args.world) and args.world >= 0.0):
+        raise ConfigError(f"--world must be >= 0, got {args.world}")
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
     if args.approach is not None:
@@ -94,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = ev.EvalConfig(
         methods=tuple(methods), roads=_csv(args.scenarios),
         targets=_csv(args.speeds, float) or ev.TARGETS, mass_error_pct=args.mass_error_pct,
-        distance_m=args.distance, jobs=args.jobs,
+        distance_m=args.distance, jobs=args.jobs, world_k=args.world,
+        masses_kg=ev.EXTRAPOLATION_MASSES_KG if args.extrapolation else ev.EVAL_MASSES_KG,
         approach_m=ev.APPROACH_M if args.approach is None else args.approach,
         overrides=overrides,
         degree={"auto": 0, "linear": 1, "quadratic": 2}[args.fit],

@@ -41,7 +41,7 @@ from gateway.plan.dp import (
 )
 from gateway.plan.road import RouteTracker
 from gateway.plan.types import Plan, PlanCost, PlanningError
-from replay.truck.params import FuelMap, TruckParams
+from replay.truck.params import FuelMap, G, TruckParams
 
 RETARDER_MARGIN_MPS = 5.0 / 3.6  # the virtual truck's cruise brakes above set + 5 km/h
 
@@ -184,6 +184,29 @@ class OracleSolution:
     @property
     def mean_speed_mps(self) -> float:
         return self.distance_m / self.duration_s
+
+
+def world_grade(world: Any, params: TruckParams, v_ref: float, s0: float, n: int,
+                ds: float = DS) -> np.ndarray:
+    """The trip's wind and wet road per stage as an equivalent grade [rad] (added to the
+    slopes the DP sees): the extra rolling resistance exactly, the wind's extra drag at
+    ``v_ref`` (air speed along the truck, yaw) -- the oracle's view of the trip's actual
+    wind and road state (``replay.truck.world.TripWorld``)."""
+    from replay.truck.dynamics import wind_drag
+
+    mg = params.gross_mass_kg * G
+    k0 = 0.5 * params.air_density * params.cda_m2
+    out = np.zeros(n)
+    for i in range(n):
+        extra = []
+        for s in np.arange(s0 + i * ds, s0 + (i + 1) * ds, 10.0):
+            j = world.index(float(s))
+            k_lin, f_w = wind_drag(k0 * world.k_air[j], v_ref, world.head[j], world.cross[j])
+            f = mg * params.c_rr * (world.crr[j] - 1.0) + k_lin * v_ref * v_ref + f_w \
+                - k0 * v_ref * v_ref
+            extra.append(f)
+        out[i] = float(np.mean(extra)) / mg
+    return out
 
 
 def route_slopes(altitude_at: Any, length_m: float, ds: float = DS) -> np.ndarray:

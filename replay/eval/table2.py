@@ -13,9 +13,11 @@ Protocol (the paper's simulation protocol, ``../shared/paper``):
   windows of the VECTO Long Haul cycle (altitude only), reported separately.
 * targets: 19.44, 20.28, 21.11, 21.94, 22.78, 23.61 m/s.
 * trucks: one per road, a sibling of the fleet's series (``TruckParams.vary`` with a
-  seed no fleet truck has) at a load outside the fleet's training loads (18.5-36 t):
-  38 t and 17 t alternating. The PCC gets the mass through :func:`gateway.plan.pcc.estimate_mass`
-  (8.5 % mean error, seeded sign and size per road).
+  seed no fleet truck has) at a load inside the fleet's range (17, 24, 31, 38, 45 t over
+  the roads; ``--extrapolation``: 52 t), in the trip conditions of world K
+  (``replay.truck.world``, seeds no fleet trip has). The PCC reads only the spec sheet and
+  the ECU's mass estimate (8.5 % mean error, seeded per road: :func:`pcc_vehicle_model`);
+  the oracle the true parameters and the trip's wind and road state.
 * per road and method: fuel [L/100 km] over mean speed (distance / time) fitted by least
   squares (linear by default) and read at 21.5 m/s; speed difference = mean over the
   runs of |mean speed - target|; cost = F + 0.1 x speed difference; averages over the
@@ -53,7 +55,10 @@ QUICK_TARGETS: tuple[float, ...] = (20.28, 22.78)
 QUICK_SCENARIOS: tuple[str, ...] = ("crest", "mixed_hilly", "undulating_short")
 V_READ = 21.5
 W_SPEED = 0.1
-EVAL_MASSES_KG: tuple[float, ...] = (38_000.0, 17_000.0)
+# loads inside the fleet's range (15-49 t) spread over the roads; the extrapolation table
+# drives outside it (12 t is below the series' empty mass of 15.1 t: 52 t only)
+EVAL_MASSES_KG: tuple[float, ...] = (17_000.0, 24_000.0, 31_000.0, 38_000.0, 45_000.0)
+EXTRAPOLATION_MASSES_KG: tuple[float, ...] = (52_000.0,)
 TRUCK_SEED_BASE = 9_100  # fleet trucks use seeds 0..39 (paper_fleet): none of these
 MASS_EST_SEED_BASE = 9_300
 VECTO_WINDOW_M = 10_000.0
@@ -79,6 +84,7 @@ class RunSpec:
     mass_error_pct: float = 8.5
     vary_pct: float = 3.0
     distance_m: float | None = None  # None: the whole road
+    world_k: float = 0.0  # spread scale of the trip conditions (replay.truck.world)
     vecto_dir: str = str(DEFAULT_VECTO_DIR)
     series_dir: str | None = None  # write the run's series CSV here
     model_dir: str | None = None  # NPC model directory (None: the shipped one)
@@ -101,6 +107,26 @@ def eval_truck(road_index: int, masses_kg: Sequence[float] = EVAL_MASSES_KG,
     mass = float(masses_kg[road_index % len(masses_kg)])
     return TruckParams.default().vary(TRUCK_SEED_BASE + road_index, vary_pct).with_gross_mass(
         mass)
+
+
+def eval_conditions(road_index: int, params: Any, world_k: float,
+                    mass_error_pct: float = 8.5) -> Any:
+    """The trip conditions of road ``road_index``'s evaluation truck: its tyres, engine and
+    ECU from the truck's seed, weather, wind, road state and the ECU's mass estimate from
+    the road's (seeds no fleet trip uses; at K = 0 the mass estimate is today's)."""
+    from replay.truck.world import draw_conditions
+
+    return draw_conditions(world_k, TRUCK_SEED_BASE + road_index, MASS_EST_SEED_BASE + road_index,
+                           gross_mass_kg=params.gross_mass_kg, mass_error_pct=mass_error_pct)
+
+
+def pcc_vehicle_model(ecu: dict[str, Any]) -> Any:
+    """What the evaluation's PCC knows: the spec sheet (``PccVehicleModel``'s nominal box
+    trailer CdA, c_rr, standard air, generic engine) and the mass the ECU reports (CVW),
+    from ``TripConditions.ecu_values()`` -- nothing of the plant's truth."""
+    from gateway.plan.pcc import PccVehicleModel
+
+    return PccVehicleModel(mass_kg=float(ecu["cvw_gross_mass_kg"]))
 
 
 def pcc_mass_estimate(road_index: int, true_mass_kg: float, error_pct: float) -> float:
@@ -197,7 +223,7 @@ def _run(spec: RunSpec) -> dict[str, Any]:
     from gateway.service.core import GatewayCore
     from replay.eval.closed_loop import route_from_road, run_closed_loop
     from replay.truck.cruise import CruiseController
-    from replay.truck.rig import TruckRig
+    from replay.truck.rig import RigConfig, TruckRig
 
     scenario = load_road(spec.road, spec.vecto_dir)
     params = eval_truck(spec.road_index, spec.masses_kg, spec.vary_pct)
@@ -216,24 +242,35 @@ def _run(spec: RunSpec) -> dict[str, Any]:
         road = lead.section(0.0, approach).then(scenario)
     elif approach < 0.0:
         raise ValueError(f"approach must be >= 0 m, got {approach}")
-    rig = TruckRig(params, road, CruiseController(vt, mass_kg=params.gross_mass_kg), v0=vt)
-    out: dict[str, Any] = {"mass_kg": params.gross_mass_kg, "truck": params.name}
+    cond = eval_conditions(spec.road_index, params, spec.world_k, spec.mass_error_pct)
+    params = cond.apply(params)
+    world = cond.along(road)
+    rig = TruckRig(params, road, CruiseController(vt, mass_kg=params.gross_mass_kg),
+                   RigConfig(ecus=cond.ecu_config()), v0=vt, world=world)
+    out: dict[str, Any] = {"mass_kg": params.gross_mass_kg, "truck": params.name,
+                           **{f"world_{k}": v for k, v in cond.to_dict().items()}}
     core = None
     if spec.method != "cc":
         config = with_target(load_config(None, dict(spec.overrides)), vt)
         route = route_from_road(road)
         if spec.method == "pcc":
-            from gateway.plan.pcc import PccVehicleModel, build_planner
+            from gateway.plan.pcc import build_planner
 
-            est = pcc_mass_estimate(spec.road_index, params.gross_mass_kg, spec.mass_error_pct)
-            model = PccVehicleModel(mass_kg=est)
-            out["est_mass_kg"] = est
+            model = pcc_vehicle_model(cond.ecu_values())
+            out["est_mass_kg"] = model.mass_kg
             core = GatewayCore(config, None, route,
                                planner_factory=lambda c, tr: build_planner(c, tr, model))
         elif spec.method == "oracle":
-            from replay.eval.oracle import OraclePlanner, route_slopes, solve_oracle
+            from replay.eval.oracle import (
+                OraclePlanner,
+                route_slopes,
+                solve_oracle,
+                world_grade,
+            )
 
             theta = route_slopes(scenario.altitude_at, distance)
+            if world is not None:  # the trip's actual wind and road state
+                theta = theta + world_grade(world, params, vt, approach, theta.size)
             sol = solve_oracle(params, theta, vt, vt)
             out["oracle_dp_l_per_100km"] = sol.fuel_l_per_100km
             out["oracle_dp_mean_speed_mps"] = sol.mean_speed_mps
@@ -588,6 +625,7 @@ class EvalConfig:
     targets: tuple[float, ...] = TARGETS
     masses_kg: tuple[float, ...] = EVAL_MASSES_KG
     mass_error_pct: float = 8.5
+    world_k: float = 1.0  # spread scale of the trip conditions (replay.truck.world)
     distance_m: float | None = None
     approach_m: float = APPROACH_M
     overrides: tuple[tuple[str, Any], ...] = ()  # gateway configuration (``--set``)
@@ -614,7 +652,7 @@ class EvalResult:
     def to_json(self) -> dict[str, Any]:
         js = json_methods(self.summary)
         extra = {m: js.pop(m) for m in list(js) if m not in self.config.methods}
-        return {"methods": js, **extra}
+        return {"methods": js, **extra, "world_k": self.config.world_k}
 
 
 def specs_for(cfg: EvalConfig, roads: Sequence[str], methods: Sequence[str],
@@ -624,7 +662,8 @@ def specs_for(cfg: EvalConfig, roads: Sequence[str], methods: Sequence[str],
     names = scenario_names()
     # a scenario keeps its truck (index in the full list) when a subset is run
     return [RunSpec(m, road, float(v), names.index(road) if road in names else i,
-                    cfg.masses_kg, cfg.mass_error_pct, approach_m=cfg.approach_m,
+                    cfg.masses_kg, cfg.mass_error_pct, world_k=cfg.world_k,
+                    approach_m=cfg.approach_m,
                     overrides=cfg.overrides,
                     distance_m=cfg.distance_m, vecto_dir=cfg.vecto_dir,
                     series_dir=None if series_dir is None else str(series_dir),
@@ -662,8 +701,9 @@ def write_outputs(out_dir: Path, res: EvalResult) -> None:
     head = (f"{res.title}: {len({r['road'] for r in res.rows})} roads x "
             f"{len(cfg.targets)} target speeds, fuel read at {cfg.v_read} m/s "
             f"({_fit_name(cfg.degree, len(cfg.targets))} least-squares fit), "
-            f"masses {', '.join(f'{m / 1000:.0f} t' for m in cfg.masses_kg)}, PCC mass error "
-            f"{cfg.mass_error_pct} %; {res.wall_s / 60:.1f} min wall\n\n")
+            f"masses {', '.join(f'{m / 1000:.0f} t' for m in cfg.masses_kg)}, world K = "
+            f"{cfg.world_k:g}, ECU mass estimate error {cfg.mass_error_pct} %; "
+            f"{res.wall_s / 60:.1f} min wall\n\n")
     (out_dir / "table.md").write_text(head + res.table)
     doc = {"title": res.title, "config": asdict(cfg), "wall_s": res.wall_s,
            **res.to_json(),

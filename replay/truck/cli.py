@@ -111,8 +111,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     f = sub.add_parser(
         "fleet",
         help="generate the fleet history (training data) like the paper's data set",
-        description="Simulate 4 trucks x 26 trips on 4 generated routes (> 20,000 km) and "
-        "write decoded-signal series (.npz per trip), MCAP logs and manifest.json.",
+        description="Simulate 40 trucks x 160 trips on 4 generated routes (> 20,000 km; "
+        "--paper: 4 trucks x 26 trips) in the trip conditions of --world K and write "
+        "decoded-signal series (.npz per trip), MCAP logs and manifest.json.",
     )
     f.add_argument(
         "--out",
@@ -121,6 +122,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="data folder (default data/fleet, or data/fleet-tiny with --tiny)",
     )
     f.add_argument("--tiny", action="store_true", help="3 short trips (tests, CI)")
+    f.add_argument("--paper", action="store_true",
+                   help="the paper-like fleet (4 trucks, 26 trips) instead of the world fleet "
+                   "(40 trucks, 160 trips of 110-150 km, controller mix)")
     f.add_argument("--seed", type=int, default=0, help="fleet seed (routes, loads, drivers)")
     f.add_argument("--split", type=int, default=1,
                    help="N: the same km as 26 N trips of 1/N route each (more distinct trips)")
@@ -414,9 +418,9 @@ def _run_realtime(
 
 
 def run_fleet(args: argparse.Namespace) -> int:
-    from replay.truck.fleet import DEFAULT_DATA_DIR, generate, paper_fleet, tiny_fleet
+    from replay.truck.fleet import DEFAULT_DATA_DIR, fleet_for_args, generate
 
-    spec = tiny_fleet(args.seed) if args.tiny else paper_fleet(args.seed, args.split)
+    spec = fleet_for_args(args.tiny, args.paper, args.seed, args.split, args.world)
     out = args.out or (DEFAULT_DATA_DIR.with_name("fleet-tiny") if args.tiny else DEFAULT_DATA_DIR)
     trips = None
     if args.trips:
@@ -431,7 +435,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                     f"trip {tr.trip_id:2d}: truck {tr.truck_id} {tr.route}"
                     f"{' (reverse)' if tr.reverse else ''} {tr.distance_m / 1000:.0f} km "
                     f"{f'from {tr.start_m / 1000:.0f} km ' if tr.start_m else ''}"
-                    f"{tr.gross_mass_kg / 1000:.1f} t driver {tr.driver_id}"
+                    f"{tr.gross_mass_kg / 1000:.1f} t driver {tr.driver_id} ({tr.style})"
                 )
         print(f"total {spec.total_distance_m / 1000:.0f} km in {len(spec.trips)} trips")
         return 0

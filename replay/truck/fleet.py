@@ -29,7 +29,7 @@ import math
 import random
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +69,7 @@ class TripSpec:
     seed: int
     distance_m: float
     start_m: float = 0.0  # where on the (possibly reversed) route the trip starts
+    style: str = "random"  # who drives (STYLES); "random": DriverProfile.random
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,6 +82,7 @@ class FleetSpec:
     trips: tuple[TripSpec, ...]
     driver_seeds: tuple[int, ...]
     dt_s: float = 0.1
+    world_k: float = 0.0  # spread scale of the trip conditions (replay.truck.world)
 
     @property
     def total_distance_m(self) -> float:
@@ -205,6 +207,99 @@ def tiny_fleet(seed: int = 0) -> FleetSpec:
     )
 
 
+# who drives a world-fleet trip and how often (a real fleet's mix)
+STYLES: dict[str, float] = {"cc": 0.30, "eco": 0.20, "normal": 0.30, "hurried": 0.10,
+                            "predictive": 0.10}
+WORLD_TRUCKS = 40
+WORLD_TRIPS = 160
+WORLD_LEG_KM = (110.0, 150.0)
+
+
+def world_fleet(seed: int = 0, world_k: float = 1.0, trips: int = WORLD_TRIPS,
+                leg_km: tuple[float, float] = WORLD_LEG_KM) -> FleetSpec:
+    """A fleet a model can learn conditions from: ``trips`` legs of 110-150 km (about
+    21,000 km for 160) on the paper fleet's four routes, 40 trucks of the series (each
+    its own tyres, engine, ECU, usual trailer: ``replay.truck.world``), every trip its
+    own load (the long-haul payload mix, 15-49 t), weather, wind, road state and driver,
+    driven by the controller mix :data:`STYLES` (cruise control; eco, normal and hurried
+    drivers; a predictive driver that coasts into descents and lets the speed sag before
+    crests like a look-ahead cruise)."""
+    from replay.truck.world import draw_gross_mass
+
+    base = paper_fleet(seed)
+    rng = random.Random(f"world-fleet:{seed}")
+    styles, weights = tuple(STYLES), tuple(STYLES.values())
+    out = []
+    for k in range(trips):
+        route = base.routes[k % len(base.routes)]
+        dist = rng.uniform(*leg_km) * 1000.0
+        out.append(TripSpec(
+            trip_id=k, truck_id=rng.randrange(WORLD_TRUCKS), route=route.name,
+            reverse=rng.random() < 0.5, gross_mass_kg=draw_gross_mass(rng),
+            driver_id=k, seed=seed * 100_000 + 20_000 + k, distance_m=dist,
+            start_m=rng.uniform(0.0, route.length_m - dist - 1_000.0),
+            style=rng.choices(styles, weights)[0]))
+    return FleetSpec(
+        "world" if world_k == 1.0 else f"world-k{world_k:g}", seed,
+        tuple(seed * 1_000 + 1_000 + i for i in range(WORLD_TRUCKS)), 3.0, base.routes,
+        tuple(out), tuple(seed * 100_000 + 50_000 + k for k in range(trips)), world_k=world_k)
+
+
+def fleet_for_args(tiny: bool, paper: bool, seed: int, split: int, world_k: float
+                   ) -> FleetSpec:
+    """The fleet ``npc fleet`` generates: tiny, paper-like or the world fleet, at K."""
+    if not (math.isfinite(world_k) and world_k >= 0.0):
+        raise ConfigError(f"--world must be >= 0, got {world_k}")
+    if tiny:
+        return replace(tiny_fleet(seed), world_k=world_k)
+    if paper:
+        return replace(paper_fleet(seed, split), world_k=world_k)
+    return world_fleet(seed, world_k)
+
+
+def style_profile(style: str, seed: int) -> Any:
+    """A driver of ``style`` (:data:`STYLES`, or "random"), drawn from ``seed``."""
+    from replay.truck.driver import DriverProfile
+
+    r = random.Random(f"{style}:{seed}")
+    if style in ("random", "normal"):
+        return DriverProfile.random(seed)
+    if style == "cc":  # cruise control throughout, no coasting of one's own
+        return DriverProfile(set_speed_kmh=r.uniform(79.0, 86.0), speed_drift_kmh=0.3,
+                             pedal_share=0.0, coast_per_km=0.0, coast_before_descent=0.0,
+                             slowdowns_per_100km=r.uniform(0.5, 4.0),
+                             overspeed_kmh=r.uniform(3.0, 5.0))
+    if style == "eco":
+        return DriverProfile(set_speed_kmh=r.uniform(77.0, 82.0),
+                             speed_drift_kmh=r.uniform(0.5, 1.5), pedal_share=r.uniform(0.05, 0.2),
+                             pedal_gain=r.uniform(0.6, 1.0), pedal_noise_pct=r.uniform(1.0, 3.0),
+                             coast_per_km=r.uniform(0.08, 0.15),
+                             coast_before_descent=r.uniform(0.6, 0.9),
+                             slowdowns_per_100km=r.uniform(0.5, 6.0),
+                             overspeed_kmh=r.uniform(6.0, 8.0))
+    if style == "hurried":
+        return DriverProfile(set_speed_kmh=r.uniform(86.0, 89.5),
+                             speed_drift_kmh=r.uniform(1.5, 3.0), pedal_share=r.uniform(0.4, 0.7),
+                             pedal_gain=r.uniform(1.5, 2.2), pedal_noise_pct=r.uniform(4.0, 8.0),
+                             coast_per_km=r.uniform(0.0, 0.03), coast_before_descent=0.1,
+                             slowdowns_per_100km=r.uniform(2.0, 8.0),
+                             overspeed_kmh=r.uniform(3.0, 4.0))
+    if style == "predictive":  # cruise control that coasts into every descent it sees
+        return DriverProfile(set_speed_kmh=r.uniform(80.0, 85.0), speed_drift_kmh=0.3,
+                             pedal_share=0.0, coast_per_km=0.0, coast_before_descent=1.0,
+                             slowdowns_per_100km=r.uniform(0.5, 4.0), overspeed_kmh=5.0)
+    raise ConfigError(f"unknown driving style {style!r}; known: {', '.join(STYLES)}")
+
+
+def trip_conditions(spec: FleetSpec, trip: TripSpec) -> Any:
+    """The trip's world: the truck's tyres and engine from its seed, the rest from the
+    trip's (``replay.truck.world.draw_conditions``)."""
+    from replay.truck.world import draw_conditions
+
+    return draw_conditions(spec.world_k, spec.truck_seeds[trip.truck_id], trip.seed,
+                           gross_mass_kg=trip.gross_mass_kg)
+
+
 # ------------------------------------------------------------------------------- roads
 def build_route(spec: RouteSpec) -> RoadProfile:
     """The route's road, with speed-limit zones (90 km/h base; 60-80 km/h zones)."""
@@ -268,15 +363,16 @@ def run_trip(
     excerpt_s: float = 300.0,
 ) -> dict[str, Any]:
     """Simulate one trip and write its outputs; returns its manifest entry."""
-    from replay.truck.driver import Driver, DriverProfile
+    from replay.truck.driver import Driver
     from replay.truck.ecus.nodes import EcuConfig, ec1_payload
     from replay.truck.signals import TraceArrays, decoded_series
     from replay.truck.simulate import simulate
 
     wall0 = time.perf_counter()
-    params = _truck(spec, trip)
+    cond = trip_conditions(spec, trip)
+    params = cond.apply(_truck(spec, trip))
     road = trip_road(spec, trip)
-    profile = DriverProfile.random(spec.driver_seeds[trip.driver_id])
+    profile = style_profile(trip.style, spec.driver_seeds[trip.driver_id])
     driver = Driver(
         params,
         profile,
@@ -284,8 +380,9 @@ def run_trip(
         slope_ahead=road.slope_at,
         speed_limit_at=road.speed_limit_fn(),
     )
-    trace = simulate(params, road, driver, distance_m=trip.distance_m, dt=spec.dt_s)
-    ecu_cfg = EcuConfig(seed=trip.seed)
+    trace = simulate(params, road, driver, distance_m=trip.distance_m, dt=spec.dt_s,
+                     world=cond.along(road))
+    ecu_cfg = cond.ecu_config(EcuConfig(seed=trip.seed))
     series = decoded_series(
         TraceArrays.from_mapping(trace.arrays), params.gearbox.ratios, ecu_cfg, seed=trip.seed
     )
@@ -338,6 +435,8 @@ def run_trip(
         "road": road.name,
         "driver_id": trip.driver_id,
         "driver": asdict(profile),
+        "style": trip.style,
+        "world": cond.to_dict(),
         "seed": trip.seed,
         "distance_m": summ["distance_m"],
         "duration_s": summ["duration_s"],
@@ -419,6 +518,9 @@ def generate(
             "mean_gross_mass_kg": float(np.mean([r["gross_mass_kg"] for r in results])),
         },
         "generation": {"wall_s": wall, "workers": workers, "mcap": mcap, "excerpt_s": excerpt_s},
+        "controller_mix": {s: sum(1 for r in results if r.get("style") == s)
+                           for s in sorted({r.get("style") for r in results})},
+        "world_k": spec.world_k,
     }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
     return FleetResult(out, manifest, wall, results)

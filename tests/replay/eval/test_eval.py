@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -91,18 +92,38 @@ def test_method_without_runs_is_missing_not_zero() -> None:
     assert s["pcc"].gap_to_oracle_pct is None
 
 
-def test_eval_trucks_are_outside_the_fleet() -> None:
-    from replay.truck.fleet import paper_fleet
+def test_eval_trucks_are_new_trucks_at_loads_inside_the_fleet() -> None:
+    from replay.truck.fleet import paper_fleet, world_fleet
 
     fleet = paper_fleet(0)
-    loads = [t.gross_mass_kg for t in fleet.trips]
     a, b = ev.eval_truck(0), ev.eval_truck(1)
     for t in (a, b):
-        assert t.gross_mass_kg > max(loads) or t.gross_mass_kg < min(loads)
+        assert 15_000.0 <= t.gross_mass_kg <= 49_000.0
         assert t.meta["vary_seed"] not in fleet.truck_seeds
     assert a.cda_m2 != b.cda_m2
+    assert {ev.eval_truck(i).gross_mass_kg for i in range(5)} == set(ev.EVAL_MASSES_KG)
+    assert all(m > 49_000.0 for m in ev.EXTRAPOLATION_MASSES_KG)
     est = ev.pcc_mass_estimate(0, a.gross_mass_kg, 8.5)
     assert 0.04 < abs(est / a.gross_mass_kg - 1.0) < 0.13
+    wf = world_fleet(0)
+    c = ev.eval_conditions(0, a, 1.0)
+    assert c.truck_seed not in wf.truck_seeds
+    assert c.trip_seed not in {t.seed for t in wf.trips}
+
+
+def test_eval_pcc_reads_the_ecu_estimate_not_the_truth() -> None:
+    for k in (0.0, 1.0):
+        row = ev.run_one(ev.RunSpec("pcc", "crest", 21.0, 2, distance_m=300.0,
+                                    approach_m=0.0, world_k=k))
+        assert row["status"] == "ok", row
+        assert row["est_mass_kg"] == row["world_ecu_mass_kg"] != row["mass_kg"]
+        assert row["world_k"] == k and "world_tyre_class" in row
+    # the PCC's model is the spec sheet and the ECU's mass, whatever the truth is
+    truth = ev.eval_truck(2)
+    c1 = ev.eval_conditions(2, truth, 1.0)
+    c2 = replace(c1, gross_mass_kg=49_000.0, cda_m2=7.4, tyre_label_kg_per_t=8.0,
+                 ambient_c=-15.0, wind_mean_mps=9.0)
+    assert ev.pcc_vehicle_model(c1.ecu_values()) == ev.pcc_vehicle_model(c2.ecu_values())
 
 
 def test_tiny_evaluation_end_to_end(tmp_path) -> None:

@@ -179,3 +179,37 @@ def test_trip_leg_road_starts_mid_route() -> None:
     assert leg.length == pytest.approx(full.length - trip.start_m)
     for s in (0.0, 1234.0, 100_000.0):
         assert leg.altitude_at(s) == pytest.approx(full.altitude_at(trip.start_m + s))
+
+
+def test_world_fleet_spec() -> None:
+    from replay.truck.fleet import STYLES, world_fleet
+
+    spec = world_fleet(0)
+    assert len(spec.trips) >= 150 and spec.total_distance_m >= 20_000_000.0
+    assert len({t.truck_id for t in spec.trips}) >= 35
+    masses = [t.gross_mass_kg for t in spec.trips]
+    assert min(masses) >= 15_000.0 and max(masses) <= 49_000.0 and max(masses) > 40_000.0
+    assert {t.style for t in spec.trips} == set(STYLES)
+    assert len({t.seed for t in spec.trips}) == len(spec.trips)
+    for t in spec.trips:
+        assert 0.0 <= t.start_m and t.start_m + t.distance_m < spec.route(t.route).length_m
+    assert world_fleet(0) == spec and world_fleet(1) != spec
+
+
+def test_world_fleet_small_run(tmp_path: Path) -> None:
+    from replay.truck.fleet import world_fleet
+
+    spec = world_fleet(2, 1.0, trips=2, leg_km=(2.0, 2.5))
+    res = generate(spec, tmp_path, workers=1, mcap="none")
+    m = load_manifest(tmp_path)
+    assert m["world_k"] == 1.0 and sum(m["controller_mix"].values()) == 2
+    for entry in m["trips"]:
+        w = entry["world"]
+        assert w["k"] == 1.0 and w["gross_mass_kg"] == entry["gross_mass_kg"]
+        assert entry["style"] in m["controller_mix"]
+        a = dict(np.load(tmp_path / entry["files"]["npz"]))
+        # the fleet data carry the ECU's fuel figure; the manifest's fuel is the truth
+        burnt = a["truth_fuel_l"][-1] - a["truth_fuel_l"][0]
+        reported = np.trapezoid(a["lfe1_fuel_rate_lph"], a["lfe1_t"]) / 3600.0
+        assert reported / burnt == pytest.approx(1.0 + w["ecu_fuel_bias"], abs=0.03)
+    assert len(res.trips) == 2
