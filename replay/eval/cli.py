@@ -48,6 +48,9 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
                    help="spread scale of the trip conditions (replay.truck.world): 0 = every "
                    "truck as the PCC assumes it but the mass, 1 = public figures (default), "
                    "2 = harsh")
+    p.add_argument("--sensitivity", action="store_true",
+                   help="the quick roads at world K = 0, 0.5, 1, 2: fuel and cost per method "
+                   "and the oracle's headroom over PCC at each K")
     p.add_argument("--extrapolation", action="store_true",
                    help="the loads outside the fleet's range (52 t) instead of 17-45 t")
     p.add_argument("--vecto", action="store_true",
@@ -123,6 +126,13 @@ def run(args: argparse.Namespace) -> int:
         if unknown:
             raise ConfigError(f"unknown scenario(s) {', '.join(unknown)}; known: "
                               f"{', '.join(scenario_names())}")
+    if args.sensitivity:
+        sens = ev.sensitivity(cfg, args.out)
+        print(sens["table"])
+        print(f"wrote {args.out}/sensitivity.md, sensitivity.json, k*/")
+        if args.json:
+            print(json.dumps({k: v for k, v in sens.items() if k != "table"}))
+        return 0
     doc: dict = {}
     if not args.vecto_only:
         n_roads = len(cfg.roads) if cfg.roads else 15

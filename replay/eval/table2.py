@@ -723,3 +723,45 @@ def _fit_name(degree: int, n_targets: int) -> str:
 
 def quick_config(cfg: EvalConfig) -> EvalConfig:
     return replace(cfg, roads=cfg.roads or QUICK_SCENARIOS, targets=QUICK_TARGETS)
+
+
+# --- sensitivity to the world's spread ------------------------------------------------------
+
+SENSITIVITY_KS: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0)
+
+
+def sensitivity(cfg: EvalConfig, out_dir: Path | None,
+                ks: Sequence[float] = SENSITIVITY_KS) -> dict[str, Any]:
+    """The quick evaluation at each world scale K: fuel and cost of every method, and the
+    oracle's headroom over PCC [%] (how wrong PCC's model must be before learning pays).
+    -> {"ks", "methods": {m: {K: {fuel, cost}}}, "oracle_headroom_pct": {K: %},
+    "table": markdown}."""
+    base = quick_config(cfg)
+    per: dict[str, dict[str, dict[str, float | None]]] = {m: {} for m in base.methods}
+    headroom: dict[str, float | None] = {}
+    for k in ks:
+        sub = None if out_dir is None else out_dir / f"k{k:g}"
+        res = evaluate(replace(base, world_k=float(k)), sub, f"quick, world K = {k:g}")
+        for m in base.methods:
+            s = res.summary[m]
+            per[m][f"{k:g}"] = {"fuel": s.fuel_l_per_100km, "cost": s.cost}
+        fp, fo = res.summary.get("pcc"), res.summary.get("oracle")
+        headroom[f"{k:g}"] = (100.0 * (fp.fuel_l_per_100km - fo.fuel_l_per_100km)
+                              / fp.fuel_l_per_100km
+                              if fp and fo and fp.fuel_l_per_100km and fo.fuel_l_per_100km
+                              else None)
+    cols = [f"{k:g}" for k in ks]
+    lines = ["| Method | " + " | ".join(f"K={c} fuel / cost" for c in cols) + " |",
+             "|---|" + "---:|" * len(cols)]
+    for m in base.methods:
+        cells = [f"{_n(per[m][c]['fuel'])} / {_n(per[m][c]['cost'])}" for c in cols]
+        lines.append(f"| {LABELS.get(m, m)} | " + " | ".join(cells) + " |")
+    lines.append("| Oracle headroom over PCC [%] | "
+                 + " | ".join(_n(headroom[c]) for c in cols) + " |")
+    doc = {"ks": list(ks), "methods": per, "oracle_headroom_pct": headroom,
+           "table": "\n".join(lines) + "\n"}
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "sensitivity.md").write_text(doc["table"])
+        (out_dir / "sensitivity.json").write_text(json.dumps(doc, indent=1))
+    return doc

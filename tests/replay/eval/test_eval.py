@@ -274,3 +274,34 @@ def test_worker_processes_give_the_serial_results(tmp_path, capsys) -> None:
         assert rc == 0
         docs.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1]))
     assert docs[0]["methods"] == docs[1]["methods"]
+
+
+def test_pcc_plan_unchanged_when_the_truth_changes() -> None:
+    from gateway.plan.pcc import PccConfig, plan_pcc
+
+    truth = ev.eval_truck(1)
+    c1 = ev.eval_conditions(1, truth, 1.0)
+    c2 = replace(c1, gross_mass_kg=20_000.0, trailer="container_flatbed", cda_m2=7.3,
+                 tyre_label_kg_per_t=7.9, air_density=1.35, wind_mean_mps=8.0, wet_share=1.0)
+    theta = np.radians(np.r_[np.full(20, 1.5), np.full(20, -2.0), np.zeros(20)])
+    plans = [plan_pcc(ev.pcc_vehicle_model(c.ecu_values()), PccConfig(), theta, 21.0, 21.5)
+             for c in (c1, c2)]
+    assert np.array_equal(plans[0].v, plans[1].v) and np.array_equal(plans[0].f, plans[1].f)
+    # ... and it does move with what the ECU reports
+    c3 = replace(c1, ecu_mass_kg=c1.ecu_mass_kg * 1.3)
+    p3 = plan_pcc(ev.pcc_vehicle_model(c3.ecu_values()), PccConfig(), theta, 21.0, 21.5)
+    assert not np.array_equal(p3.f, plans[0].f)
+
+
+def test_sensitivity_table(tmp_path) -> None:
+    cfg = ev.EvalConfig(methods=("cc", "pcc", "oracle"), roads=("crest",), distance_m=400.0,
+                        approach_m=0.0, jobs=1, progress=False, plots=False,
+                        write_series=False)
+    doc = ev.sensitivity(cfg, tmp_path, ks=(0.0, 2.0))
+    assert set(doc["oracle_headroom_pct"]) == {"0", "2"}
+    for m in ("cc", "pcc", "oracle"):
+        for k in ("0", "2"):
+            assert np.isfinite(doc["methods"][m][k]["fuel"])
+    assert doc["methods"]["cc"]["0"]["fuel"] != doc["methods"]["cc"]["2"]["fuel"]
+    assert (tmp_path / "sensitivity.md").read_text().count("| CC |") == 1
+    assert (tmp_path / "k2" / "runs.csv").exists()
