@@ -223,6 +223,7 @@ def _run(spec: RunSpec) -> dict[str, Any]:
     from gateway.service.core import GatewayCore
     from replay.eval.closed_loop import route_from_road, run_closed_loop
     from replay.truck.cruise import CruiseController
+    from replay.truck.ecus.nodes import EcuConfig
     from replay.truck.rig import RigConfig, TruckRig
 
     scenario = load_road(spec.road, spec.vecto_dir)
@@ -246,7 +247,7 @@ def _run(spec: RunSpec) -> dict[str, Any]:
     params = cond.apply(params)
     world = cond.along(road)
     rig = TruckRig(params, road, CruiseController(vt, mass_kg=params.gross_mass_kg),
-                   RigConfig(ecus=cond.ecu_config()), v0=vt, world=world)
+                   RigConfig(ecus=cond.ecu_config(EcuConfig())), v0=vt, world=world)
     out: dict[str, Any] = {"mass_kg": params.gross_mass_kg, "truck": params.name,
                            **{f"world_{k}": v for k, v in cond.to_dict().items()}}
     core = None

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from array import array
 from dataclasses import dataclass, fields
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -38,7 +38,9 @@ from replay.truck.dynamics import Dynamics, integrate, wind_drag
 from replay.truck.engine import DemandSource, Engine, EngineDemand, TorqueMode
 from replay.truck.gearbox import Gearbox
 from replay.truck.params import G, TruckParams
-from replay.truck.world import TripWorld
+
+if TYPE_CHECKING:
+    from replay.truck.world import TripWorld
 
 __all__ = [
     "DemandSource",

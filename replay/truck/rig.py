@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from operator import itemgetter
+from typing import TYPE_CHECKING
 
 from gateway.errors import ConfigError
 from gateway.j1939 import pgns
@@ -26,7 +27,9 @@ from replay.truck.ecus.tsc1 import Tsc1Arbiter
 from replay.truck.engine import DemandSource
 from replay.truck.params import TruckParams
 from replay.truck.plant import Plant, PlantState, Road
-from replay.truck.world import TripWorld
+
+if TYPE_CHECKING:
+    from replay.truck.world import TripWorld
 
 _frame_time = itemgetter(0)
 _CONTROL_MODES = (OverrideMode.SPEED_CONTROL, OverrideMode.TORQUE_CONTROL)

@@ -12,6 +12,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from operator import attrgetter
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,7 +21,9 @@ from gateway.errors import ConfigError
 from replay.truck.cruise import Controller
 from replay.truck.params import TruckParams
 from replay.truck.plant import EnergyLedger, Plant, PlantState, Road
-from replay.truck.world import TripWorld
+
+if TYPE_CHECKING:
+    from replay.truck.world import TripWorld
 
 TRACE_FIELDS: tuple[str, ...] = (
     "t", "s", "v", "a", "gear", "selected_gear", "engine_rpm", "torque_nm", "torque_pct",

@@ -161,11 +161,9 @@ class TripConditions:
         return {"cvw_gross_mass_kg": self.ecu_mass_kg, "amb_ambient_c": self.ambient_c,
                 "amb_baro_kpa": self.baro_kpa, "lfe1_fuel_rate_scale": 1.0 + self.ecu_fuel_bias}
 
-    def ecu_config(self, base: Any = None) -> Any:
-        """``base`` (an ``EcuConfig``, default one) with this trip's ECU values."""
-        from replay.truck.ecus.nodes import EcuConfig
-
-        return replace(base or EcuConfig(), fuel_rate_scale=1.0 + self.ecu_fuel_bias,
+    def ecu_config(self, base: Any) -> Any:
+        """``base`` (a ``replay.truck.ecus.nodes.EcuConfig``) with this trip's ECU values."""
+        return replace(base, fuel_rate_scale=1.0 + self.ecu_fuel_bias,
                        gross_mass_estimate_kg=self.ecu_mass_kg, ambient_c=self.ambient_c,
                        baro_kpa=self.baro_kpa)
 

@@ -192,7 +192,7 @@ def test_world_fleet_spec() -> None:
     assert {t.style for t in spec.trips} == set(STYLES)
     assert len({t.seed for t in spec.trips}) == len(spec.trips)
     for t in spec.trips:
-        assert 0.0 <= t.start_m and t.start_m + t.distance_m < spec.route(t.route).length_m
+        assert t.start_m >= 0.0 and t.start_m + t.distance_m < spec.route(t.route).length_m
     assert world_fleet(0) == spec and world_fleet(1) != spec
 
 
