@@ -33,7 +33,7 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
                    help="output directory (default out/eval)")
     p.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
     p.add_argument("--methods", default=None,
-                   help="comma-separated subset of pcc,cc,oracle,npc_nvformer,npc_lstm,"
+                   help="comma-separated subset of pcc,pcc_rule,cc,oracle,npc_nvformer,npc_lstm,"
                         "npc_transformer")
     p.add_argument("--scenarios", default=None, help="comma-separated scenario names")
     p.add_argument("--speeds", default=None, help="comma-separated target speeds [m/s]")

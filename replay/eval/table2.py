@@ -3,7 +3,9 @@
 Protocol (the paper's simulation protocol, ``../shared/paper``):
 
 * methods: ``pcc`` (physics DP on the 3 km look-ahead with an ECU-style mass estimate,
-  nominal coefficients and a generic engine map: :mod:`gateway.plan.pcc`), ``cc`` (the
+  nominal coefficients and a generic engine map: :mod:`gateway.plan.pcc`), ``pcc_rule``
+  (the rule-based look-ahead cruise trucks ship, VECTO's PCC, on the same spec sheet and
+  mass estimate: :mod:`gateway.plan.pcc_rule`), ``cc`` (the
   virtual truck's own cruise control at the target speed), ``oracle`` (the same DP with
   the true physics over the whole route: :mod:`replay.eval.oracle`), ``npc_nvformer``,
   ``npc_lstm``, ``npc_transformer`` (NPC with each shipped model). Every method but CC
@@ -46,7 +48,7 @@ from replay.workers import pool_results
 
 log = logging.getLogger(__name__)
 
-METHODS: tuple[str, ...] = ("pcc", "cc", "oracle", "npc_nvformer", "npc_lstm",
+METHODS: tuple[str, ...] = ("pcc", "pcc_rule", "cc", "oracle", "npc_nvformer", "npc_lstm",
                             "npc_transformer")
 NPC_KINDS: dict[str, str] = {"npc_nvformer": "nvformer", "npc_lstm": "lstm",
                              "npc_transformer": "transformer"}
@@ -254,13 +256,14 @@ def _run(spec: RunSpec) -> dict[str, Any]:
     if spec.method != "cc":
         config = with_target(load_config(None, dict(spec.overrides)), vt)
         route = route_from_road(road)
-        if spec.method == "pcc":
-            from gateway.plan.pcc import build_planner
+        if spec.method in ("pcc", "pcc_rule"):
+            from gateway.plan import pcc, pcc_rule
 
+            build = pcc.build_planner if spec.method == "pcc" else pcc_rule.build_planner
             model = pcc_vehicle_model(cond.ecu_values())
             out["est_mass_kg"] = model.mass_kg
             core = GatewayCore(config, None, route,
-                               planner_factory=lambda c, tr: build_planner(c, tr, model))
+                               planner_factory=lambda c, tr: build(c, tr, model))
         elif spec.method == "oracle":
             from replay.eval.oracle import (
                 OraclePlanner,
@@ -463,7 +466,8 @@ def aggregate(rows: Iterable[dict[str, Any]], methods: Sequence[str] = METHODS,
     return out
 
 
-LABELS = {"pcc": "PCC", "cc": "CC", "oracle": "Oracle (true model, whole route)",
+LABELS = {"pcc": "PCC", "pcc_rule": "Rule-based PCC (VECTO-style)", "cc": "CC",
+          "oracle": "Oracle (true model, whole route)",
           "oracle_dp": "Oracle DP bound (its own model, not driven)",
           "npc_nvformer": "NPC NVFormer", "npc_lstm": "NPC LSTM",
           "npc_transformer": "NPC Transformer"}
