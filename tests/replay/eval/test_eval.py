@@ -293,15 +293,53 @@ def test_pcc_plan_unchanged_when_the_truth_changes() -> None:
     assert not np.array_equal(p3.f, plans[0].f)
 
 
+def test_pcc_rule_plan_unchanged_when_the_truth_changes() -> None:
+    from gateway.plan.pcc_rule import RulePccConfig, plan_rule
+
+    truth = ev.eval_truck(3)
+    c1 = ev.eval_conditions(3, truth, 1.0)
+    c2 = replace(c1, gross_mass_kg=16_000.0, trailer="tanker", cda_m2=5.3,
+                 tyre_label_kg_per_t=4.2, air_density=1.10, wind_mean_mps=10.0, wet_share=1.0)
+    theta = np.arctan(np.r_[np.zeros(25), np.full(12, -0.03), np.full(10, 0.03), np.zeros(13)])
+    plans = [plan_rule(ev.pcc_vehicle_model(c.ecu_values()), RulePccConfig(), theta, 21.0, 21.0)
+             for c in (c1, c2)]
+    assert np.array_equal(plans[0].v, plans[1].v) and np.array_equal(plans[0].T, plans[1].T)
+    assert plans[0].info["mass_kg"] == c1.ecu_mass_kg != truth.gross_mass_kg
+    c3 = replace(c1, ecu_mass_kg=c1.ecu_mass_kg * 1.3)  # what the ECU reports moves it
+    p3 = plan_rule(ev.pcc_vehicle_model(c3.ecu_values()), RulePccConfig(), theta, 21.0, 21.0)
+    assert not np.array_equal(p3.T, plans[0].T)
+
+
+def test_pcc_rule_closed_loop_smoke(tmp_path, capsys) -> None:
+    """``--methods pcc_rule``: 2 km of the crest road from a cold start, through the gateway."""
+    rc = main(["eval", "--scenarios", "crest", "--speeds", "21", "--distance", "2000",
+               "--approach", "0", "--jobs", "1", "--methods", "pcc_rule", "--json",
+               "--no-progress", "--no-plots", "--out", str(tmp_path)])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(doc["methods"]) == {"pcc_rule"} and doc["world_k"] == 1.0
+    assert np.isfinite(doc["methods"]["pcc_rule"]["fuel_l_per_100km"])
+    with (tmp_path / "runs.csv").open() as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert row["status"] == "ok" and row["method"] == "pcc_rule", row
+    assert float(row["engaged_share"]) > 0.8 and int(row["plans"]) >= 30
+    assert int(row["plan_failures"]) == 0 and int(row["disengagements"]) == 0
+    # the ECU's estimate, not the truck's true mass
+    assert float(row["est_mass_kg"]) == float(row["world_ecu_mass_kg"]) != float(row["mass_kg"])
+    assert abs(float(row["mean_speed_mps"]) - 21.0) < 8 / 3.6
+
+
 def test_sensitivity_table(tmp_path) -> None:
-    cfg = ev.EvalConfig(methods=("cc", "pcc", "oracle"), roads=("crest",), distance_m=400.0,
+    cfg = ev.EvalConfig(methods=("cc", "pcc", "pcc_rule", "oracle"), roads=("crest",),
+                        distance_m=400.0,
                         approach_m=0.0, jobs=1, progress=False, plots=False,
                         write_series=False)
     doc = ev.sensitivity(cfg, tmp_path, ks=(0.0, 2.0))
     assert set(doc["oracle_headroom_pct"]) == {"0", "2"}
-    for m in ("cc", "pcc", "oracle"):
+    for m in ("cc", "pcc", "pcc_rule", "oracle"):
         for k in ("0", "2"):
             assert np.isfinite(doc["methods"][m][k]["fuel"])
     assert doc["methods"]["cc"]["0"]["fuel"] != doc["methods"]["cc"]["2"]["fuel"]
     assert (tmp_path / "sensitivity.md").read_text().count("| CC |") == 1
+    assert (tmp_path / "sensitivity.md").read_text().count("| Rule-based PCC") == 1
     assert (tmp_path / "k2" / "runs.csv").exists()
