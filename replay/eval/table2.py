@@ -352,7 +352,7 @@ def run_all(specs: Sequence[RunSpec], jobs: int = 2, progress: bool = True
 
 
 def _expected_cost(spec: RunSpec) -> float:
-    return {"cc": 1.0, "oracle": 4.0, "pcc": 6.0}.get(spec.method, 8.0)
+    return {"cc": 1.0, "oracle": 4.0, "pcc_rule": 4.0, "pcc": 6.0}.get(spec.method, 8.0)
 
 
 # --- the numbers ---------------------------------------------------------------------------------
