@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -38,9 +39,9 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
     add_executor_arguments(p)
     p.add_argument("--methods", default=None,
-                   help="comma-separated subset of pcc,cc,oracle,npc_nvformer,npc_lstm,"
-                        "npc_transformer,npc_truth (npc_truth: NPC with the plant's own "
-                        "physics as its model, a diagnostic)")
+                   help="comma-separated subset of pcc,pcc_rule,cc,oracle,npc_nvformer,"
+                        "npc_lstm,npc_transformer,npc_truth (npc_truth: NPC with the plant's "
+                        "own physics as its model, a diagnostic)")
     p.add_argument("--scenarios", default=None, help="comma-separated scenario names")
     p.add_argument("--speeds", default=None, help="comma-separated target speeds [m/s]")
     p.add_argument("--distance", type=float, default=None,
@@ -49,7 +50,16 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
                    help="fuel-over-speed least-squares fit read at 21.5 m/s (default auto: "
                         "quadratic with >= 5 target speeds, else linear)")
     p.add_argument("--mass-error-pct", type=float, default=8.5,
-                   help="mean error of the PCC's mass estimate (default 8.5 %%)")
+                   help="mean error of the ECU's mass estimate the PCC reads (default 8.5 %%)")
+    p.add_argument("--world", type=float, default=1.0, metavar="K",
+                   help="spread scale of the trip conditions (replay.truck.world): 0 = every "
+                   "truck as the PCC assumes it but the mass, 1 = public figures (default), "
+                   "2 = harsh")
+    p.add_argument("--sensitivity", action="store_true",
+                   help="the quick roads at world K = 0, 0.5, 1, 2: fuel and cost per method "
+                   "and the oracle's headroom over PCC at each K")
+    p.add_argument("--extrapolation", action="store_true",
+                   help="the loads outside the fleet's range (52 t) instead of 17-45 t")
     p.add_argument("--vecto", action="store_true",
                    help="also the VECTO Long Haul 10 km windows (reported separately)")
     p.add_argument("--vecto-only", action="store_true", help="only the VECTO windows")
@@ -85,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
     bad = [m for m in methods if m not in ev.METHODS]
     if bad:
         raise ConfigError(f"unknown method(s) {', '.join(bad)}; known: {', '.join(ev.METHODS)}")
+    if not (math.isfinite(args.world) and args.world >= 0.0):
+        raise ConfigError(f"--world must be >= 0, got {args.world}")
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
     try:
@@ -106,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
         methods=tuple(methods), roads=_csv(args.scenarios),
         targets=_csv(args.speeds, float) or ev.TARGETS, mass_error_pct=args.mass_error_pct,
         distance_m=args.distance, jobs=args.jobs, executor=where.kind,
-        ray_address=where.ray_address,
+        ray_address=where.ray_address, world_k=args.world,
+        masses_kg=ev.EXTRAPOLATION_MASSES_KG if args.extrapolation else ev.EVAL_MASSES_KG,
         approach_m=ev.APPROACH_M if args.approach is None else args.approach,
         overrides=overrides,
         degree={"auto": 0, "linear": 1, "quadratic": 2}[args.fit],
@@ -125,6 +138,13 @@ def run(args: argparse.Namespace) -> int:
         if unknown:
             raise ConfigError(f"unknown scenario(s) {', '.join(unknown)}; known: "
                               f"{', '.join(scenario_names())}")
+    if args.sensitivity:
+        sens = ev.sensitivity(cfg, args.out)
+        print(sens["table"])
+        print(f"wrote {args.out}/sensitivity.md, sensitivity.json, k*/")
+        if args.json:
+            print(json.dumps({k: v for k, v in sens.items() if k != "table"}))
+        return 0
     doc: dict = {}
     if not args.vecto_only:
         n_roads = len(cfg.roads) if cfg.roads else 15

@@ -21,6 +21,7 @@ import json
 import logging
 import math
 import signal
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -128,14 +129,16 @@ def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     p.add_argument("--no-noise", action="store_true", help="exact sensor values")
     p.add_argument("--json", action="store_true", help="JSON summary as the last line")
+    add_world_argument(p)
 
 
 def _register_fleet(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     f = sub.add_parser(
         "fleet",
         help="generate the fleet history (training data) like the paper's data set",
-        description="Simulate 4 trucks x 26 trips on 4 generated routes (> 20,000 km) and "
-        "write decoded-signal series (.npz per trip), MCAP logs and manifest.json.",
+        description="Simulate 40 trucks x 160 trips on 4 generated routes (> 20,000 km; "
+        "--paper: 4 trucks x 26 trips) in the trip conditions of --world K and write "
+        "decoded-signal series (.npz per trip), MCAP logs and manifest.json.",
     )
     f.add_argument(
         "--out",
@@ -144,6 +147,9 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help="data folder (default data/fleet, or data/fleet-tiny with --tiny)",
     )
     f.add_argument("--tiny", action="store_true", help="3 short trips (tests, CI)")
+    f.add_argument("--paper", action="store_true",
+                   help="the paper-like fleet (4 trucks, 26 trips) instead of the world fleet "
+                   "(40 trucks, 160 trips of 110-150 km, controller mix)")
     f.add_argument("--seed", type=int, default=0, help="fleet seed (routes, loads, drivers)")
     f.add_argument("--split", type=int, default=1,
                    help="N: the same km as 26 N trips of 1/N route each (more distinct trips)")
@@ -166,8 +172,16 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "--trips", type=str, default=None, help="only these trip ids, e.g. 0,3,5 (default all)"
     )
     f.add_argument("--dry-run", action="store_true", help="print the plan and exit")
+    add_world_argument(f)
     f.add_argument("--json", action="store_true", help="JSON summary as the last line")
     f.set_defaults(func=run_fleet)
+
+
+def add_world_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--world", type=float, default=1.0, metavar="K",
+                   help="spread scale of the trip conditions (replay.truck.world): 0 = every "
+                   "truck as the PCC assumes it but the mass, 1 = public figures (default), "
+                   "2 = harsh")
 
 
 def load_truck(spec: str, mass_kg: float) -> Any:
@@ -252,7 +266,12 @@ def run_sim(args: argparse.Namespace) -> int:
         raise ConfigError(f"--distance must be > 0, got {distance}")
     controller, v0 = _driver(args, params)
     cfg, tick = _rig_config(args)
-    rig = TruckRig(params, road, controller, cfg, v0=v0)
+    from replay.truck.world import draw_conditions
+
+    cond = draw_conditions(args.world, args.seed, args.seed, gross_mass_kg=params.gross_mass_kg)
+    params = cond.apply(params)
+    cfg = replace(cfg, ecus=cond.ecu_config(cfg.ecus))
+    rig = TruckRig(params, road, controller, cfg, v0=v0, world=cond.along(road))
     if v0 > 0 and isinstance(controller, CruiseController):
         controller.reset(rig.steady_torque_pct())  # rolling start: cruise already holding v0
     stats = _TopGearStats(rig, params.gearbox.n_gears)
@@ -267,7 +286,9 @@ def run_sim(args: argparse.Namespace) -> int:
         result, monitor = _run_realtime(args, rig, distance, meta, run_realtime, stats, tick)
     else:
         result, monitor = _run_fast(args, rig, distance, meta, run_simulated, stats, tick)
-    _report_sim(args, _sim_summary(args, params, road, rig, result, stats, monitor))
+    summary = _sim_summary(args, params, road, rig, result, stats, monitor)
+    summary["world"] = cond.to_dict()
+    _report_sim(args, summary)
     return 0
 
 
@@ -476,9 +497,9 @@ def _run_realtime(
 
 
 def run_fleet(args: argparse.Namespace) -> int:
-    from replay.truck.fleet import DEFAULT_DATA_DIR, generate, paper_fleet, tiny_fleet
+    from replay.truck.fleet import DEFAULT_DATA_DIR, fleet_for_args, generate
 
-    spec = tiny_fleet(args.seed) if args.tiny else paper_fleet(args.seed, args.split)
+    spec = fleet_for_args(args.tiny, args.paper, args.seed, args.split, args.world)
     out = args.out or (DEFAULT_DATA_DIR.with_name("fleet-tiny") if args.tiny else DEFAULT_DATA_DIR)
     trips = None
     if args.trips:
@@ -493,7 +514,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                     f"trip {tr.trip_id:2d}: truck {tr.truck_id} {tr.route}"
                     f"{' (reverse)' if tr.reverse else ''} {tr.distance_m / 1000:.0f} km "
                     f"{f'from {tr.start_m / 1000:.0f} km ' if tr.start_m else ''}"
-                    f"{tr.gross_mass_kg / 1000:.1f} t driver {tr.driver_id}"
+                    f"{tr.gross_mass_kg / 1000:.1f} t driver {tr.driver_id} ({tr.style})"
                 )
         print(f"total {spec.total_distance_m / 1000:.0f} km in {len(spec.trips)} trips")
         return 0

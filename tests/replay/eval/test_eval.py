@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -91,18 +92,38 @@ def test_method_without_runs_is_missing_not_zero() -> None:
     assert s["pcc"].gap_to_oracle_pct is None
 
 
-def test_eval_trucks_are_outside_the_fleet() -> None:
-    from replay.truck.fleet import paper_fleet
+def test_eval_trucks_are_new_trucks_at_loads_inside_the_fleet() -> None:
+    from replay.truck.fleet import paper_fleet, world_fleet
 
     fleet = paper_fleet(0)
-    loads = [t.gross_mass_kg for t in fleet.trips]
     a, b = ev.eval_truck(0), ev.eval_truck(1)
     for t in (a, b):
-        assert t.gross_mass_kg > max(loads) or t.gross_mass_kg < min(loads)
+        assert 15_000.0 <= t.gross_mass_kg <= 49_000.0
         assert t.meta["vary_seed"] not in fleet.truck_seeds
     assert a.cda_m2 != b.cda_m2
+    assert {ev.eval_truck(i).gross_mass_kg for i in range(5)} == set(ev.EVAL_MASSES_KG)
+    assert all(m > 49_000.0 for m in ev.EXTRAPOLATION_MASSES_KG)
     est = ev.pcc_mass_estimate(0, a.gross_mass_kg, 8.5)
     assert 0.04 < abs(est / a.gross_mass_kg - 1.0) < 0.13
+    wf = world_fleet(0)
+    c = ev.eval_conditions(0, a, 1.0)
+    assert c.truck_seed not in wf.truck_seeds
+    assert c.trip_seed not in {t.seed for t in wf.trips}
+
+
+def test_eval_pcc_reads_the_ecu_estimate_not_the_truth() -> None:
+    for k in (0.0, 1.0):
+        row = ev.run_one(ev.RunSpec("pcc", "crest", 21.0, 2, distance_m=300.0,
+                                    approach_m=0.0, world_k=k))
+        assert row["status"] == "ok", row
+        assert row["est_mass_kg"] == row["world_ecu_mass_kg"] != row["mass_kg"]
+        assert row["world_k"] == k and "world_tyre_class" in row
+    # the PCC's model is the spec sheet and the ECU's mass, whatever the truth is
+    truth = ev.eval_truck(2)
+    c1 = ev.eval_conditions(2, truth, 1.0)
+    c2 = replace(c1, gross_mass_kg=49_000.0, cda_m2=7.4, tyre_label_kg_per_t=8.0,
+                 ambient_c=-15.0, wind_mean_mps=9.0)
+    assert ev.pcc_vehicle_model(c1.ecu_values()) == ev.pcc_vehicle_model(c2.ecu_values())
 
 
 def test_tiny_evaluation_end_to_end(tmp_path) -> None:
@@ -253,3 +274,72 @@ def test_worker_processes_give_the_serial_results(tmp_path, capsys) -> None:
         assert rc == 0
         docs.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1]))
     assert docs[0]["methods"] == docs[1]["methods"]
+
+
+def test_pcc_plan_unchanged_when_the_truth_changes() -> None:
+    from gateway.plan.pcc import PccConfig, plan_pcc
+
+    truth = ev.eval_truck(1)
+    c1 = ev.eval_conditions(1, truth, 1.0)
+    c2 = replace(c1, gross_mass_kg=20_000.0, trailer="container_flatbed", cda_m2=7.3,
+                 tyre_label_kg_per_t=7.9, air_density=1.35, wind_mean_mps=8.0, wet_share=1.0)
+    theta = np.radians(np.r_[np.full(20, 1.5), np.full(20, -2.0), np.zeros(20)])
+    plans = [plan_pcc(ev.pcc_vehicle_model(c.ecu_values()), PccConfig(), theta, 21.0, 21.5)
+             for c in (c1, c2)]
+    assert np.array_equal(plans[0].v, plans[1].v) and np.array_equal(plans[0].f, plans[1].f)
+    # ... and it does move with what the ECU reports
+    c3 = replace(c1, ecu_mass_kg=c1.ecu_mass_kg * 1.3)
+    p3 = plan_pcc(ev.pcc_vehicle_model(c3.ecu_values()), PccConfig(), theta, 21.0, 21.5)
+    assert not np.array_equal(p3.f, plans[0].f)
+
+
+def test_pcc_rule_plan_unchanged_when_the_truth_changes() -> None:
+    from gateway.plan.pcc_rule import RulePccConfig, plan_rule
+
+    truth = ev.eval_truck(3)
+    c1 = ev.eval_conditions(3, truth, 1.0)
+    c2 = replace(c1, gross_mass_kg=16_000.0, trailer="tanker", cda_m2=5.3,
+                 tyre_label_kg_per_t=4.2, air_density=1.10, wind_mean_mps=10.0, wet_share=1.0)
+    theta = np.arctan(np.r_[np.zeros(25), np.full(12, -0.03), np.full(10, 0.03), np.zeros(13)])
+    plans = [plan_rule(ev.pcc_vehicle_model(c.ecu_values()), RulePccConfig(), theta, 21.0, 21.0)
+             for c in (c1, c2)]
+    assert np.array_equal(plans[0].v, plans[1].v) and np.array_equal(plans[0].T, plans[1].T)
+    assert plans[0].info["mass_kg"] == c1.ecu_mass_kg != truth.gross_mass_kg
+    c3 = replace(c1, ecu_mass_kg=c1.ecu_mass_kg * 1.3)  # what the ECU reports moves it
+    p3 = plan_rule(ev.pcc_vehicle_model(c3.ecu_values()), RulePccConfig(), theta, 21.0, 21.0)
+    assert not np.array_equal(p3.T, plans[0].T)
+
+
+def test_pcc_rule_closed_loop_smoke(tmp_path, capsys) -> None:
+    """``--methods pcc_rule``: 2 km of the crest road from a cold start, through the gateway."""
+    rc = main(["eval", "--scenarios", "crest", "--speeds", "21", "--distance", "2000",
+               "--approach", "0", "--jobs", "1", "--methods", "pcc_rule", "--json",
+               "--no-progress", "--no-plots", "--out", str(tmp_path)])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(doc["methods"]) == {"pcc_rule"} and doc["world_k"] == 1.0
+    assert np.isfinite(doc["methods"]["pcc_rule"]["fuel_l_per_100km"])
+    with (tmp_path / "runs.csv").open() as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert row["status"] == "ok" and row["method"] == "pcc_rule", row
+    assert float(row["engaged_share"]) > 0.8 and int(row["plans"]) >= 30
+    assert int(row["plan_failures"]) == 0 and int(row["disengagements"]) == 0
+    # the ECU's estimate, not the truck's true mass
+    assert float(row["est_mass_kg"]) == float(row["world_ecu_mass_kg"]) != float(row["mass_kg"])
+    assert abs(float(row["mean_speed_mps"]) - 21.0) < 8 / 3.6
+
+
+def test_sensitivity_table(tmp_path) -> None:
+    cfg = ev.EvalConfig(methods=("cc", "pcc", "pcc_rule", "oracle"), roads=("crest",),
+                        distance_m=400.0,
+                        approach_m=0.0, jobs=1, progress=False, plots=False,
+                        write_series=False)
+    doc = ev.sensitivity(cfg, tmp_path, ks=(0.0, 2.0))
+    assert set(doc["oracle_headroom_pct"]) == {"0", "2"}
+    for m in ("cc", "pcc", "pcc_rule", "oracle"):
+        for k in ("0", "2"):
+            assert np.isfinite(doc["methods"][m][k]["fuel"])
+    assert doc["methods"]["cc"]["0"]["fuel"] != doc["methods"]["cc"]["2"]["fuel"]
+    assert (tmp_path / "sensitivity.md").read_text().count("| CC |") == 1
+    assert (tmp_path / "sensitivity.md").read_text().count("| Rule-based PCC") == 1
+    assert (tmp_path / "k2" / "runs.csv").exists()
