@@ -3,15 +3,17 @@
 ``run_demo(out_dir, ...)``: the default 40 t truck (``TruckParams.default``) on the
 demo route (``replay.truck.scenarios.demo_route``), first driven by the gateway (NPC with the
 shipped model; the same ``GatewayCore`` as ``npc run``), then the same drive on the
-truck's own cruise control at the same set speed. Writes ``npc.mcap``, ``cc.mcap``,
-``summary.json`` and ``comparison.png`` (altitude, speed, torque and cumulative fuel
-over distance for both, like the paper's Fig. 7).
+truck's own cruise control at the same set speed, and by the physics-model PCC baseline
+(``gateway.plan.pcc``: spec-sheet model, the operator's 40 t as its mass). Writes
+``npc.mcap``, ``cc.mcap``, ``pcc.mcap``, ``summary.json`` and ``comparison.png``
+(altitude, speed, torque and cumulative fuel over distance for each, like the paper's
+Fig. 7).
 
 * Simulated time (default): truck and gateway in one process (``replay.eval.closed_loop``).
 * ``realtime=True``: truck (``npc sim --realtime``) and gateway (``npc run``) as separate
   processes over ``udp_multicast`` on a group/port unique to the run; the gateway's
   recording is ``npc.mcap`` (its TSC1 frames are checked: checksum, counter, period).
-  The cruise-control baseline is always simulated (no gateway involved in it).
+  The cruise-control and PCC baselines are always simulated.
 
 Without a shipped model the demo stops with a clear message; ``predictor="test-double"``
 runs the loop with the physics test double instead, and every output says so.
@@ -111,9 +113,38 @@ def run_fast(out: Path, distance: float, predictor_kind: str,
     finally:
         w.close()
     cc, cc_series = run_cc(out, distance, label, start_time_ns)
+    pcc, pcc_series = run_pcc(out, distance, start_time_ns)
     s_npc = npc.summary()
     s_npc.update({"predictor": label, "events": len(npc.events)})
-    return {"npc": s_npc, "cc": cc, "_series": {"npc": npc.series.arrays(), "cc": cc_series}}
+    return {"npc": s_npc, "cc": cc, "pcc": pcc,
+            "_series": {"npc": npc.series.arrays(), "cc": cc_series, "pcc": pcc_series}}
+
+
+def run_pcc(out: Path, distance: float, start_time_ns: int = 0
+            ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The PCC baseline on the same drive (simulated time, through the same core)."""
+    from gateway.j1939.pgn_table import DEFAULT_DBC
+    from gateway.plan.pcc import build_planner
+    from gateway.service.core import GatewayCore
+    from replay.eval.closed_loop import route_from_road, run_closed_loop
+    from replay.mcap.writer import RecordingWriter
+    from replay.truck.scenarios import demo_route
+
+    road = demo_route()
+    config = demo_config(TARGET_MPS)
+    core = GatewayCore(config, None, route_from_road(road), planner_factory=build_planner)
+    w = RecordingWriter.create(out / "pcc.mcap", metadata=_recording_meta("pcc", "pcc",
+                                                                          distance),
+                               dbc_path=DEFAULT_DBC, start_time_ns=start_time_ns)
+    try:
+        pcc = run_closed_loop(_rig(_truck(), road, TARGET_MPS), core, distance_m=distance,
+                              sink=w)
+    finally:
+        w.close()
+    s = pcc.summary()
+    s["controller"] = (f"PCC (spec-sheet physics DP, mass "
+                       f"{config.planner.pcc_mass_kg / 1000:.0f} t) at {TARGET_MPS * KMH:.1f} km/h")
+    return s, pcc.series.arrays()
 
 
 def run_cc(out: Path, distance: float, label: str,
@@ -200,8 +231,10 @@ def run_realtime(out: Path, distance: float, predictor_kind: str,
     npc.update({"predictor": label, "mode": "realtime, separate processes over udp_multicast",
                 "gateway_exit_code": gw.returncode, "tsc1": check_tsc1(out / "npc.mcap")})
     cc, cc_series = run_cc(out, distance, label, start_time_ns)
-    return {"npc": npc, "cc": cc,
-            "_series": {"npc": series_from_recording(out / "npc.mcap"), "cc": cc_series}}
+    pcc, pcc_series = run_pcc(out, distance, start_time_ns)
+    return {"npc": npc, "cc": cc, "pcc": pcc,
+            "_series": {"npc": series_from_recording(out / "npc.mcap"), "cc": cc_series,
+                        "pcc": pcc_series}}
 
 
 def check_tsc1(path: Path) -> dict[str, Any]:
@@ -271,7 +304,8 @@ def plot_comparison(series: dict[str, dict[str, np.ndarray]], path: Path, title:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
-    styles = {"npc": ("NPC", "tab:blue"), "cc": ("cruise control", "tab:orange")}
+    styles = {"npc": ("NPC", "tab:blue"), "cc": ("cruise control", "tab:orange"),
+              "pcc": ("PCC", "tab:green")}
     for key, (label, color) in styles.items():
         d = series.get(key) or {}
         if "s" not in d or len(d["s"]) == 0:
@@ -297,12 +331,19 @@ def plot_comparison(series: dict[str, dict[str, np.ndarray]], path: Path, title:
     plt.close(fig)
 
 
-def compare(npc: dict[str, Any], cc: dict[str, Any]) -> dict[str, Any]:
+def compare(npc: dict[str, Any], cc: dict[str, Any], pcc: dict[str, Any] | None = None
+            ) -> dict[str, Any]:
     f_n, f_c = npc["fuel_l_per_100km"], cc["fuel_l_per_100km"]
     dv = npc["mean_speed_mps"] - cc["mean_speed_mps"]
-    return {"fuel_saving_pct": (f_c - f_n) / f_c * 100.0 if f_c else math.nan,
-            "speed_diff_mps": dv,
-            "npc_better": bool(f_n < f_c and dv >= -1.0)}
+    out = {"fuel_saving_pct": (f_c - f_n) / f_c * 100.0 if f_c else math.nan,
+           "speed_diff_mps": dv,
+           "npc_better": bool(f_n < f_c and dv >= -1.0)}
+    if pcc is not None:
+        f_p = pcc["fuel_l_per_100km"]
+        out["fuel_saving_vs_pcc_pct"] = (f_p - f_n) / f_p * 100.0 if f_p else math.nan
+        out["speed_diff_vs_pcc_mps"] = npc["mean_speed_mps"] - pcc["mean_speed_mps"]
+        out["pcc_saving_vs_cc_pct"] = (f_c - f_p) / f_c * 100.0 if f_c else math.nan
+    return out
 
 
 def run_demo(out: Path, *, distance: float = 10_000.0, realtime: bool = False,
@@ -313,13 +354,14 @@ def run_demo(out: Path, *, distance: float = 10_000.0, realtime: bool = False,
                        f"got {distance}")
     res = (run_realtime if realtime else run_fast)(out, distance, predictor, start_time_ns)
     series = res.pop("_series")
-    res["comparison"] = compare(res["npc"], res["cc"])
+    res["comparison"] = compare(res["npc"], res["cc"], res.get("pcc"))
     res["route"] = {"name": "demo", "distance_m": distance, "truck": "default 40 t",
                     "target_speed_mps": TARGET_MPS}
     (out / "summary.json").write_text(json.dumps(_clean(res), indent=2) + "\n")
     pred = res["npc"]["predictor"]
     plot_comparison(series, out / "comparison.png",
-                    f"NPC ({pred}) vs cruise control, demo route {distance / 1000:.1f} km")
+                    f"NPC ({pred}) vs cruise control and PCC, demo route "
+                    f"{distance / 1000:.1f} km")
     return res
 
 
@@ -344,11 +386,21 @@ def format_comparison(res: dict[str, Any]) -> str:
         f"{n['duration_s']:12.1f}",
         f"{'cruise control':16s}{c['fuel_l_per_100km']:14.2f}{c['mean_speed_mps']:10.2f}"
         f"{c['duration_s']:12.1f}",
+    ]
+    if "pcc" in res:
+        p = res["pcc"]
+        lines.append(f"{'PCC':16s}{p['fuel_l_per_100km']:14.2f}{p['mean_speed_mps']:10.2f}"
+                     f"{p['duration_s']:12.1f}")
+    lines += [
         f"fuel saving {cmp_['fuel_saving_pct']:+.2f} %, mean speed "
         f"{cmp_['speed_diff_mps']:+.2f} m/s: "
         + ("NPC uses less fuel within 1 m/s of CC's mean speed" if cmp_["npc_better"]
            else "NPC does NOT beat cruise control on this drive"),
     ]
+    if "fuel_saving_vs_pcc_pct" in cmp_:
+        lines.append(f"against PCC: NPC fuel saving {cmp_['fuel_saving_vs_pcc_pct']:+.2f} %, "
+                     f"mean speed {cmp_['speed_diff_vs_pcc_mps']:+.2f} m/s (PCC saves "
+                     f"{cmp_['pcc_saving_vs_cc_pct']:+.2f} % against cruise control)")
     if "tsc1" in n:
         t = n["tsc1"]
         if t.get("frames"):

@@ -32,7 +32,9 @@ from gateway.service.core import TOPIC_ADDRESS
 from replay.eval.closed_loop import recorded_outputs, write_route_csv_rows
 from replay.mcap.reader import McapRecording
 from replay.truck.scenarios import demo_route
-from tests.replay.eval.test_hil import Proc, _bus_args, _open, npc, predictor_args, truck
+from tests.hil_procs import Proc, npc, predictor_args, truck
+from tests.hil_procs import bus_args as _bus_args
+from tests.hil_procs import open_udp as _open
 
 pytestmark = pytest.mark.timeout(240)
 
