@@ -236,7 +236,9 @@ class TruckEcus:
         self._tsc1_next = -1.0  # next transmission TSC1 while shifting
         self._tsc1_active = False
         # EBC1, ETC1, ERC1, DM1, AMB, CVW, EEC3, ET1, IC1, VEP1 (replay.truck.ecus.safety_frames)
-        self.safety = (SafetyFrames(params, start_t + CLAIM_WAIT_S, Frame)
+        self.safety = (SafetyFrames(params, start_t + CLAIM_WAIT_S, Frame,
+                                    mass_estimate_kg=cfg.gross_mass_estimate_kg,
+                                    ambient_c=cfg.ambient_c, baro_kpa=cfg.baro_kpa)
                        if cfg.safety_frames else None)
 
     def _make_packers(self) -> None:

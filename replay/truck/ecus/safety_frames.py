@@ -10,8 +10,10 @@ values from the plant's state:
   the AMT shifts, driveline engaged when a gear is in, input and output shaft speeds;
 - retarder, SA 0x29: ERC1 (100 ms): actual retarder torque (negative = braking) from the
   plant's retarder, selection;
-- engine, SA 0x00: DM1 (1 s): every lamp off, no active DTC; AMB (1 s): 101.3 kPa, 20 degC;
-  CVW (1 s): the gross combination weight; EEC3 (250 ms): nominal friction torque from
+- engine, SA 0x00: DM1 (1 s): every lamp off, no active DTC; AMB (1 s): the trip's
+  barometric pressure and ambient temperature (``replay.truck.world``; 101.3 kPa and
+  20 degC without); CVW (1 s): the ECU's own estimate of the gross combination weight
+  (the world's, with its error; the true mass without); EEC3 (250 ms): nominal friction torque from
   the drag curve; ET1 (1 s) coolant 88 degC; IC1 (500 ms) boost from the load; VEP1 (1 s)
   27.6 V.
 
@@ -40,8 +42,13 @@ class SafetyFrames:
     """Schedules and packs the messages above; ``due`` appends what is due by ``t``."""
 
     def __init__(self, params: TruckParams, t0: float,
-                 make: Callable[[float, int, bytes], Any]) -> None:
+                 make: Callable[[float, int, bytes], Any], *,
+                 mass_estimate_kg: float | None = None, ambient_c: float | None = None,
+                 baro_kpa: float | None = None) -> None:
         self.params = params
+        self._mass_kg = params.gross_mass_kg if mass_estimate_kg is None else mass_estimate_kg
+        self._amb_values = (101.3 if baro_kpa is None else baro_kpa,
+                            20.0 if ambient_c is None else ambient_c)
         self._make = make  # replay.truck.ecus.nodes.Frame
         e = params.engine
         self._ref_nm = e.reference_torque_nm
@@ -94,11 +101,11 @@ class SafetyFrames:
         return self.erc1.pack((-st.retarder_torque_pct, 100.0 * st.retarder))
 
     def _amb(self, st: PlantState) -> bytes:
-        return self.amb.pack((101.3, 20.0))
+        return self.amb.pack(self._amb_values)
 
     def _cvw(self, st: PlantState) -> bytes:
         p = self.params
-        return self.cvw.pack((p.tractor_mass_kg, p.gross_mass_kg))
+        return self.cvw.pack((p.tractor_mass_kg, self._mass_kg))
 
     def _eec3(self, st: PlantState) -> bytes:
         drag = self.params.engine.drag(max(st.engine_rpm, self.params.engine.idle_rpm))
