@@ -56,6 +56,10 @@ class FutureConfig:
     v_min: float = 15.0  # absolute speed window [m/s]
     v_max: float = 25.0
     window_mps: float = 3.0  # and +/- this around the target
+    # above the target at most this (None: window_mps): a truck's downhill speed control
+    # brakes with its retarder above set + 5 km/h, and a plan that runs into it wastes the
+    # energy and hands control back (the supervisor releases on an active retarder)
+    over_mps: float | None = None
     l_f: int = L_F
     ds: float = DS
 
@@ -141,7 +145,8 @@ class FutureSampler:
     def window(self, v_target: float) -> tuple[float, float]:
         c = self.config
         lo = max(c.v_min, v_target - c.window_mps)
-        hi = min(c.v_max, v_target + c.window_mps)
+        hi = min(c.v_max, v_target + (c.window_mps if c.over_mps is None
+                                      else min(c.window_mps, c.over_mps)))
         if lo > hi:  # target outside the absolute window: hold the nearest edge
             lo = hi = min(max(v_target, c.v_min), c.v_max)
         return lo, hi

@@ -68,6 +68,10 @@ class PlannerConfig:
     time_price_auto: bool = False
     x: int = 20  # candidates per anchor bound: x^2 candidate futures
     v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
+    # candidates go at most this far above the target [m/s]: the truck's downhill speed
+    # control brakes with the retarder above set + 5 km/h (1.39 m/s), which wastes the
+    # energy and makes the supervisor hand back; 3.0 = the symmetric window of the paper
+    over_mps: float = 1.3
     # plan from where the last plan said the truck should be (its speed at the present
     # distance) while the measured speed is within this of it, so a lag becomes a tracking
     # error the controller closes instead of the start of a new, lower plan; 0 = always
@@ -135,6 +139,7 @@ class GatewayConfig:
         _check(10_000 <= p.pcc_mass_kg <= 60_000, "planner.pcc_mass_kg", "10000..60000 kg",
                p.pcc_mass_kg)
         _check(0 < p.v_d <= 10, "planner.v_d", "0 < v_d <= 10 m/s", p.v_d)
+        _check(0 <= p.over_mps <= 10, "planner.over_mps", "0..10 m/s", p.over_mps)
         _check(0 <= p.indifference < 0.2, "planner.indifference", "0 <= x < 0.2",
                p.indifference)
         _check(0 <= p.time_price < 1.0, "planner.time_price", "0 <= x < 1 L/s", p.time_price)

@@ -216,7 +216,7 @@ def planner_from_config(config: GatewayConfig, predictor: Predictor,
                         tracker: RouteTracker | None) -> Planner:
     p, lim = config.planner, config.limits
     futures = FutureConfig(x=p.x, v_d=p.v_d, v_min=lim.min_speed_mps, v_max=lim.max_speed_mps,
-                           window_mps=lim.speed_window_mps)
+                           window_mps=lim.speed_window_mps, over_mps=p.over_mps)
     return Planner(predictor, tracker, config=PlanStepConfig(v_target=p.target_speed_mps,
                                                  time_price_auto=p.time_price_auto),
                    futures=futures, optimizer=OptimizerConfig(w1=p.w_fuel, w2=p.w_speed,

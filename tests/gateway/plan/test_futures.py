@@ -222,3 +222,17 @@ def test_first_key_point_is_the_start_speed(v0, v_target):
     # the first point lies on the line from v0 to the first anchor's speed
     w = DS / fs.key_s[1]
     np.testing.assert_allclose(v1, (1 - w) * v0 + w * fs.key_v[:, 1], rtol=1e-5)
+
+
+def test_candidates_stay_below_the_trucks_downhill_speed_control():
+    from gateway.plan.futures import FutureConfig, FutureSampler
+
+    # flat, a 4 % descent into a valley, a 2.6 % climb out: the reference line rises there
+    z = np.concatenate([np.zeros(11), -np.arange(1, 21) * 2.0, -40 + np.arange(1, 31) * 1.3])
+    theta = np.arctan(np.diff(z) / 50.0)
+    sym = FutureSampler(FutureConfig()).sample_arrays(22.0, 22.0, z, theta)
+    capped = FutureSampler(FutureConfig(over_mps=1.3)).sample_arrays(22.0, 22.0, z, theta)
+    assert sym.window == (19.0, 25.0) and capped.window == (19.0, 23.3)
+    assert float(sym.futures[..., 0].max()) > 23.3 + 1e-3
+    assert float(capped.futures[..., 0].max()) <= 23.3 + 1e-5
+    assert float(capped.futures[..., 0].min()) == pytest.approx(float(sym.futures[..., 0].min()))
