@@ -228,6 +228,27 @@ def _segment_slopes(la: LookAhead) -> np.ndarray:
     return np.arctan(dz / ds)
 
 
+def planning_position(store: object, s_now: float | None, v_now: float | None,
+                      who: str) -> tuple[float, float]:
+    """``s_now`` / ``v_now`` of a physics planner's step, from the store (primitive store or
+    history) when not given; ``PlanningError`` (naming ``who``) when neither has them."""
+    if s_now is None:
+        s_now = getattr(store, "s_last", None)
+        if s_now is None:
+            ends = getattr(store, "s_end", None)
+            if ends is not None and len(ends):
+                s_now = float(ends[-1])
+    if s_now is None:
+        raise PlanningError(f"{who}: no position to plan from")
+    if v_now is None:
+        data = getattr(store, "data", None)
+        if data is not None and len(data):
+            v_now = float(np.asarray(data)[-1, 0])
+    if v_now is None or not math.isfinite(v_now):
+        raise PlanningError(f"{who}: current speed unknown or not finite: {v_now}")
+    return float(s_now), float(v_now)
+
+
 class PccPlanner:
     """PCC planning step with the interface of ``gateway.plan.planner.Planner``."""
 
@@ -269,20 +290,7 @@ class PccPlanner:
 
     def _plan(self, t: float, store: object, v_now: float | None, s_now: float | None,
               v_target: float | None, la: LookAhead | None) -> Plan:
-        if s_now is None:
-            s_now = getattr(store, "s_last", None)
-            if s_now is None:
-                ends = getattr(store, "s_end", None)
-                if ends is not None and len(ends):
-                    s_now = float(ends[-1])
-        if s_now is None:
-            raise PlanningError("PCC: no position to plan from")
-        if v_now is None:
-            data = getattr(store, "data", None)
-            if data is not None and len(data):
-                v_now = float(np.asarray(data)[-1, 0])
-        if v_now is None or not math.isfinite(v_now):
-            raise PlanningError(f"PCC: current speed unknown or not finite: {v_now}")
+        s_now, v_now = planning_position(store, s_now, v_now, "PCC")
         vt = self.v_target if v_target is None else float(v_target)
         if not math.isfinite(vt):
             raise PlanningError(f"PCC: target speed is not finite: {vt}")

@@ -43,7 +43,7 @@ import numpy as np
 
 from gateway.features import DS, L_F
 from gateway.plan.dp import RPM_PER_RAD_S
-from gateway.plan.pcc import PccVehicleModel
+from gateway.plan.pcc import PccVehicleModel, planning_position
 from gateway.plan.road import LookAhead, RouteState, RouteTracker
 from gateway.plan.types import Plan, PlanCost, PlanningError
 
@@ -299,26 +299,6 @@ def plan_rule(model: PccVehicleModel, cfg: RulePccConfig, theta: np.ndarray, v0:
     )
 
 
-def _position(store: object, s_now: float | None, v_now: float | None
-              ) -> tuple[float, float]:
-    """``s_now`` / ``v_now``, from the store (primitive store or history) when not given."""
-    if s_now is None:
-        s_now = getattr(store, "s_last", None)
-        if s_now is None:
-            ends = getattr(store, "s_end", None)
-            if ends is not None and len(ends):
-                s_now = float(ends[-1])
-    if s_now is None:
-        raise PlanningError("pcc_rule: no position to plan from")
-    if v_now is None:
-        data = getattr(store, "data", None)
-        if data is not None and len(data):
-            v_now = float(np.asarray(data)[-1, 0])
-    if v_now is None or not math.isfinite(v_now):
-        raise PlanningError(f"pcc_rule: current speed unknown or not finite: {v_now}")
-    return float(s_now), float(v_now)
-
-
 class RulePccPlanner:
     """Rule-based PCC with the interface of ``gateway.plan.planner.Planner``."""
 
@@ -361,7 +341,7 @@ class RulePccPlanner:
 
     def _plan(self, t: float, store: object, v_now: float | None, s_now: float | None,
               v_target: float | None, la: LookAhead | None) -> Plan:
-        s, v = _position(store, s_now, v_now)
+        s, v = planning_position(store, s_now, v_now, "pcc_rule")
         vt = self.v_target if v_target is None else float(v_target)
         if not math.isfinite(vt):
             raise PlanningError(f"pcc_rule: target speed is not finite: {vt}")

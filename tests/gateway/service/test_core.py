@@ -20,21 +20,9 @@ from gateway.service.core import GatewayCore, quantize, to_ns
 from replay.eval.closed_loop import route_from_road, run_closed_loop
 from replay.truck.cruise import CruiseController
 from replay.truck.ecus.nodes import CAB_SA, Frame
-from replay.truck.params import TruckParams
 from replay.truck.rig import RigConfig, TruckRig
-from replay.truck.scenarios import demo_route
 
 V = 22.0
-
-
-@pytest.fixture(scope="module")
-def road():
-    return demo_route()
-
-
-@pytest.fixture(scope="module")
-def params():
-    return TruckParams.default(40_000.0)
 
 
 def make_rig(params, road) -> TruckRig:

@@ -12,41 +12,15 @@ from gateway.j1939.address_claim import Name, address_claimed_frame
 from gateway.j1939.ids import build_id
 from gateway.j1939.tsc1 import decode_tsc1, encode_tsc1
 from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
-from gateway.plan.testing import PhysicsTestDoublePredictor
-from gateway.service.config import load_config
 from gateway.service.core import TOPIC_ADDRESS, GatewayCore
 from gateway.service.runtime import GatewayRuntime
-from replay.eval.closed_loop import route_from_road, run_closed_loop
-from replay.truck.cruise import CruiseController
+from replay.eval.closed_loop import run_closed_loop
 from replay.truck.ecus.nodes import Frame
-from replay.truck.params import TruckParams
-from replay.truck.rig import RigConfig, TruckRig
-from replay.truck.scenarios import demo_route
+from tests.gateway.service.test_core import make_core, make_rig
 
-V = 22.0
 OWN = 0x27
 # a peer with a lower (= higher priority) NAME than the gateway's, not self-configurable
 PEER = Name(identity_number=7, manufacturer_code=0x100, function=0x1C, industry_group=1)
-
-
-@pytest.fixture(scope="module")
-def road():
-    return demo_route()
-
-
-@pytest.fixture(scope="module")
-def params():
-    return TruckParams.default(40_000.0)
-
-
-def make_rig(params, road) -> TruckRig:
-    return TruckRig(params, road, CruiseController(V, mass_kg=40_000.0), RigConfig(dt_s=0.02),
-                    v0=V)
-
-
-def make_core(road, **overrides) -> GatewayCore:
-    cfg = load_config(None, {"planner.target_speed_mps": V, **overrides})
-    return GatewayCore(cfg, PhysicsTestDoublePredictor(), route_from_road(road))
 
 
 class Slots:
