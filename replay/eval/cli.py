@@ -178,10 +178,12 @@ def run(args: argparse.Namespace) -> int:
 def _register_demo(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """``npc demo [--out DIR] [--realtime] [--distance M] [--predictor onnx|test-double]``."""
     p = sub.add_parser(
-        "demo", help="NPC vs cruise control on the built-in hilly route",
+        "demo", help="NPC vs cruise control and PCC on the built-in hilly route",
         description="The default 40 t truck on the built-in hilly 10 km route, driven by "
-        "the gateway (NPC with the shipped model), then on plain cruise control. Writes "
-        "DIR/npc.mcap, DIR/cc.mcap, DIR/summary.json, DIR/comparison.png.")
+        "the gateway (NPC with the shipped model), then on plain cruise control, then by "
+        "the PCC baseline. Writes "
+        "DIR/npc.mcap, DIR/cc.mcap, DIR/pcc.mcap (the PCC baseline), DIR/summary.json, "
+        "DIR/comparison.png.")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--realtime", action="store_true",
                    help="truck and gateway as separate processes over udp_multicast")
@@ -205,7 +207,7 @@ def run_demo_command(args: argparse.Namespace) -> int:
     res = run_demo(args.out, distance=args.distance, realtime=args.realtime,
                    predictor=args.predictor, start_time_ns=args.start_time)
     print(format_comparison(res))
-    print(f"wrote {args.out}/npc.mcap, cc.mcap, summary.json, comparison.png")
+    print(f"wrote {args.out}/npc.mcap, cc.mcap, pcc.mcap, summary.json, comparison.png")
     if args.json:
         print(json.dumps(json.loads((args.out / "summary.json").read_text())))
     return 0
