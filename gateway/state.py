@@ -77,8 +77,8 @@ class VehicleState:
     barometric_pressure_kpa: Value = field(default_factory=Value)  # SPN 108 [kPa]
     ambient_temp_c: Value = field(default_factory=Value)  # SPN 171 [degC]
     # CVW
-    gross_combination_weight_kg: Value = field(default_factory=Value)  # SPN 1585 [kg]
-    powered_vehicle_weight_kg: Value = field(default_factory=Value)  # SPN 1760 [kg]
+    gross_combination_weight_kg: Value = field(default_factory=Value)  # SPN 1760 [kg]
+    powered_vehicle_weight_kg: Value = field(default_factory=Value)  # SPN 1585 [kg]
     # EEC3, ET1, IC1 (engine), VEP1
     nominal_friction_pct: Value = field(default_factory=Value)  # SPN 514 [%]
     coolant_temp_c: Value = field(default_factory=Value)  # SPN 110 [degC]
