@@ -59,27 +59,45 @@ class SafetyFrames:
         self.ic1 = packer("IC1", ("EngineIntakeManifold1Pressure",))
         self.vep1 = packer("VEP1", ("BatteryPotentialPowerInput1",))
         pid = build_id
+        # payloads that never change in a run are packed once (what a real ECU would do
+        # for parameters it does not measure): DM1, AMB, CVW, ET1, VEP1
+        dm1 = DM1_NO_FAULT
+        amb = self.amb.pack((101.3, 20.0))
+        cvw = self.cvw.pack((params.tractor_mass_kg, params.gross_mass_kg))
+        et1 = self.et1.pack((88.0,))
+        vep1 = self.vep1.pack((27.6,))
+        # EEC3 / IC1 change slowly: re-packed only when their input changes
+        self._eec3_key: float | None = None
+        self._eec3_data = b""
+        self._ic1_key: float | None = None
+        self._ic1_data = b""
         # (next due time, period, identifier, maker)
         self._sched: list[list[Any]] = [
             [t0 + 0.017, 0.100, pid(6, pgns.EBC1, BRAKES_SA), self._ebc1],
             [t0 + 0.009, 0.020, pid(3, pgns.ETC1, TRANSMISSION_SA), self._etc1],
             [t0 + 0.033, 0.100, pid(6, pgns.ERC1, RETARDER_SA), self._erc1],
-            [t0 + 0.211, 1.000, pid(6, pgns.DM1, ENGINE_SA), lambda st: DM1_NO_FAULT],
-            [t0 + 0.307, 1.000, pid(6, pgns.AMB, ENGINE_SA), self._amb],
-            [t0 + 0.401, 1.000, pid(6, pgns.CVW, ENGINE_SA), self._cvw],
+            [t0 + 0.211, 1.000, pid(6, pgns.DM1, ENGINE_SA), lambda st: dm1],
+            [t0 + 0.307, 1.000, pid(6, pgns.AMB, ENGINE_SA), lambda st: amb],
+            [t0 + 0.401, 1.000, pid(6, pgns.CVW, ENGINE_SA), lambda st: cvw],
             [t0 + 0.053, 0.250, pid(6, pgns.EEC3, ENGINE_SA), self._eec3],
-            [t0 + 0.503, 1.000, pid(6, pgns.ET1, ENGINE_SA), lambda st: self.et1.pack((88.0,))],
+            [t0 + 0.503, 1.000, pid(6, pgns.ET1, ENGINE_SA), lambda st: et1],
             [t0 + 0.121, 0.500, pid(6, pgns.IC1, ENGINE_SA), self._ic1],
-            [t0 + 0.607, 1.000, pid(6, pgns.VEP1, ENGINE_SA),
-             lambda st: self.vep1.pack((27.6,))],
+            [t0 + 0.607, 1.000, pid(6, pgns.VEP1, ENGINE_SA), lambda st: vep1],
         ]
+        self._next_t = min(e[0] for e in self._sched)
 
     def due(self, t: float, st: PlantState, out: list[Any]) -> None:
+        if t < self._next_t:  # nothing due this tick: one comparison
+            return
         make = self._make
+        nxt = float("inf")
         for entry in self._sched:
             while entry[0] <= t:
                 out.append(make(entry[0], entry[2], entry[3](st)))
                 entry[0] += entry[1]
+            if entry[0] < nxt:
+                nxt = entry[0]
+        self._next_t = nxt
 
     def _ebc1(self, st: PlantState) -> bytes:
         return self.ebc1.pack((0, 1 if st.brake > 0.0 else 0, 100.0 * st.brake, 0.0, 1))
@@ -93,16 +111,17 @@ class SafetyFrames:
     def _erc1(self, st: PlantState) -> bytes:
         return self.erc1.pack((-st.retarder_torque_pct, 100.0 * st.retarder))
 
-    def _amb(self, st: PlantState) -> bytes:
-        return self.amb.pack((101.3, 20.0))
-
-    def _cvw(self, st: PlantState) -> bytes:
-        p = self.params
-        return self.cvw.pack((p.tractor_mass_kg, p.gross_mass_kg))
-
     def _eec3(self, st: PlantState) -> bytes:
-        drag = self.params.engine.drag(max(st.engine_rpm, self.params.engine.idle_rpm))
-        return self.eec3.pack((100.0 * abs(drag) / self._ref_nm,))
+        e = self.params.engine
+        rpm = max(st.engine_rpm, e.idle_rpm)
+        if rpm != self._eec3_key:
+            self._eec3_key = rpm
+            self._eec3_data = self.eec3.pack((100.0 * abs(e.drag(rpm)) / self._ref_nm,))
+        return self._eec3_data
 
     def _ic1(self, st: PlantState) -> bytes:
-        return self.ic1.pack((100.0 + 1.5 * max(0.0, st.engine_load_pct),))
+        load = max(0.0, st.engine_load_pct)
+        if load != self._ic1_key:
+            self._ic1_key = load
+            self._ic1_data = self.ic1.pack((100.0 + 1.5 * load,))
+        return self._ic1_data
