@@ -229,6 +229,8 @@ def _register_diagnose(sub: argparse._SubParsersAction) -> None:  # type: ignore
                    help="keep every n-th 50 m planning state (default 4)")
     q.add_argument("--approach", type=float, default=None,
                    help="approach before each road [m] (default: Table II's)")
+    q.add_argument("--world", type=float, default=1.0, metavar="K",
+                   help="trip conditions' spread scale, as npc eval --world (default 1)")
     q.add_argument("--models-root", default=None,
                    help="a directory with nvformer/, lstm/, transformer/ (default: shipped)")
     q.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
@@ -246,7 +248,7 @@ def run_diagnose_command(args: argparse.Namespace) -> int:
 
     specs = dg.default_specs(_csv(args.roads) or None, distance_m=args.distance,
                              every=args.every, approach_m=args.approach,
-                             models_root=args.models_root)
+                             models_root=args.models_root, world_k=args.world)
     try:
         where = spec_from_args(args, args.jobs)
     except ValueError as exc:

@@ -24,6 +24,10 @@ asks, at each:
   the feasible candidates, top-1 and top-5 hit rates (the truly best candidate is the
   model's best / among its 5 best).
 
+The drives are Table II's: its evaluation trucks in their trip conditions
+(``--world K``, default 1); the true physics is that truck's in those conditions (wind and
+wet stretches are not in the 50 m model, so the truth is approximate there).
+
 Averages per road type of the 3 km ahead (climb, crest, descent, undulating, flat) and
 over all states. The true cost is the quasi-static 50 m model of the plant, not a 10 ms
 rollout per candidate (that would take hours): the tracking gap is the check on it.
@@ -61,6 +65,7 @@ class DiagnoseSpec:
     every: int = 4  # keep every n-th planning state
     approach_m: float | None = None  # None: Table II's approach
     models_root: str | None = None  # nvformer/, lstm/, transformer/ (None: the shipped)
+    world_k: float = 1.0  # trip conditions as Table II's (``npc eval --world``)
 
 
 @dataclass(slots=True)
@@ -229,20 +234,24 @@ def model_figures(pred_cost: np.ndarray, pick: int, true_cost: np.ndarray,
 # --- one road --------------------------------------------------------------------------------
 
 
-def _drive(spec: DiagnoseSpec, params: Any) -> list[_State]:
-    """Drive NPC (NVFormer) over the road and keep its planning states."""
+def _drive(spec: DiagnoseSpec, params: Any, cond: Any) -> list[_State]:
+    """Drive NPC (NVFormer) over the road in the trip's conditions and keep its planning
+    states (``params``: the truck as the conditions made it)."""
     from gateway.service.config import load_config, with_target
     from gateway.service.core import GatewayCore
     from replay.eval import table2
     from replay.eval.closed_loop import route_from_road, run_closed_loop
     from replay.truck.cruise import CruiseController
-    from replay.truck.rig import TruckRig
+    from replay.truck.ecus.nodes import EcuConfig
+    from replay.truck.rig import RigConfig, TruckRig
 
     approach = table2.APPROACH_M if spec.approach_m is None else float(spec.approach_m)
     scenario = table2.load_road(spec.road)
     road = table2.with_approach(scenario, approach)
     vt = float(spec.v_target)
-    rig = TruckRig(params, road, CruiseController(vt, mass_kg=params.gross_mass_kg), v0=vt)
+    rig = TruckRig(params, road, CruiseController(vt, mass_kg=params.gross_mass_kg),
+                   RigConfig(ecus=cond.ecu_config(EcuConfig())), v0=vt,
+                   world=cond.along(road))
     config = with_target(load_config(None, {}), vt)
     core = GatewayCore(config, table2._predictor("npc_nvformer", None, spec.models_root),
                        route_from_road(road))
@@ -297,8 +306,10 @@ def run_road(spec: DiagnoseSpec) -> list[dict[str, Any]]:
     from gateway.service.config import load_config
     from replay.eval import table2
 
-    params = table2.eval_truck(spec.road_index)
-    states = _drive(spec, params)
+    base = table2.eval_truck(spec.road_index)
+    cond = table2.eval_conditions(spec.road_index, base, spec.world_k)
+    params = cond.apply(base)  # the truck in its trip's conditions: the truth
+    states = _drive(spec, params, cond)
     p = load_config(None, {}).planner
     opt = Optimizer(OptimizerConfig(w1=p.w_fuel, w2=p.w_speed, indifference=p.indifference))
     cost = TrueCost(TruthPredictor(params), opt.config)
@@ -396,7 +407,8 @@ def markdown(d: Diagnosis) -> str:
 
 def default_specs(roads: Sequence[str] | None = None, *, distance_m: float = 3_000.0,
                   every: int = 4, approach_m: float | None = None,
-                  models_root: str | None = None) -> list[DiagnoseSpec]:
+                  models_root: str | None = None, world_k: float = 1.0
+                  ) -> list[DiagnoseSpec]:
     """One drive per road, its target speed cycling through Table II's six."""
     from replay.eval import table2
     from replay.truck.scenarios import scenario_names
@@ -404,7 +416,7 @@ def default_specs(roads: Sequence[str] | None = None, *, distance_m: float = 3_0
     names = list(scenario_names())
     chosen = names if roads is None else list(roads)
     return [DiagnoseSpec(r, names.index(r), table2.TARGETS[names.index(r) % len(table2.TARGETS)],
-                         distance_m, every, approach_m, models_root) for r in chosen]
+                         distance_m, every, approach_m, models_root, world_k) for r in chosen]
 
 
 def run_all(specs: Sequence[DiagnoseSpec], jobs: int = 2, progress: bool = True,
