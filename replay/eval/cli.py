@@ -19,6 +19,7 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from replay.executors import add_executor_arguments, spec_from_args
 
@@ -88,8 +89,38 @@ def _csv(text: str | None, conv=str) -> tuple:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gateway.errors import ConfigError
+    """``npc eval``: check the options, build the evaluation, run it, print and write."""
     from replay.eval import table2 as ev
+
+    cfg = _eval_config(args, ev)
+    if args.sensitivity:
+        sens = ev.sensitivity(cfg, args.out)
+        print(sens["table"])
+        print(f"wrote {args.out}/sensitivity.md, sensitivity.json, k*/")
+        if args.json:
+            print(json.dumps({k: v for k, v in sens.items() if k != "table"}))
+        return 0
+    doc: dict = {}
+    if not args.vecto_only:
+        n_roads = len(cfg.roads) if cfg.roads else 15
+        res = ev.evaluate(cfg, args.out, f"Table II ({n_roads} scenarios)" if not args.quick
+                          else "Table II, quick subset")
+        print(res.table)
+        print(f"wrote {args.out}/table.md, runs.csv, runs/, plots/, summary.png "
+              f"({res.wall_s / 60:.1f} min)")
+        doc = res.to_json()
+    if args.vecto or args.vecto_only:
+        doc = _vecto(args, cfg, ev, doc)
+    if args.json:
+        print(json.dumps(doc))
+    return 0
+
+
+def _eval_config(args: argparse.Namespace, ev: Any) -> Any:
+    """The ``EvalConfig`` of the options; a bad option is a ``ConfigError`` before any drive."""
+    from gateway.errors import ConfigError
+    from gateway.service.config import load_config
+    from gateway.service.run_cli import parse_override
 
     methods = _csv(args.methods) or ev.METHODS
     bad = [m for m in methods if m not in ev.METHODS]
@@ -109,9 +140,6 @@ def run(args: argparse.Namespace) -> int:
         longest = approach_road().length
         if not 0.0 <= args.approach <= longest:
             raise ConfigError(f"--approach must be 0..{longest:.0f} m, got {args.approach}")
-    from gateway.service.config import load_config
-    from gateway.service.run_cli import parse_override
-
     overrides = tuple(parse_override(o) for o in args.overrides)
     load_config(None, dict(overrides))  # a bad key or value fails here, before any drive
     cfg = ev.EvalConfig(
@@ -138,40 +166,26 @@ def run(args: argparse.Namespace) -> int:
         if unknown:
             raise ConfigError(f"unknown scenario(s) {', '.join(unknown)}; known: "
                               f"{', '.join(scenario_names())}")
-    if args.sensitivity:
-        sens = ev.sensitivity(cfg, args.out)
-        print(sens["table"])
-        print(f"wrote {args.out}/sensitivity.md, sensitivity.json, k*/")
-        if args.json:
-            print(json.dumps({k: v for k, v in sens.items() if k != "table"}))
-        return 0
-    doc: dict = {}
-    if not args.vecto_only:
-        n_roads = len(cfg.roads) if cfg.roads else 15
-        res = ev.evaluate(cfg, args.out, f"Table II ({n_roads} scenarios)" if not args.quick
-                          else "Table II, quick subset")
-        print(res.table)
-        print(f"wrote {args.out}/table.md, runs.csv, runs/, plots/, summary.png "
-              f"({res.wall_s / 60:.1f} min)")
-        doc = res.to_json()
-    if args.vecto or args.vecto_only:
-        vdir = Path(cfg.vecto_dir)
-        if not (vdir / "Long_Haul.vdri").exists():
-            print(f"VECTO comparison skipped: {vdir / 'Long_Haul.vdri'} not found")
-            doc["vecto"] = {"skipped": f"{vdir} not found"}
-        else:
-            windows = tuple(ev.vecto_windows(vdir))
-            if args.quick:
-                windows = windows[:2]
-            vres = ev.evaluate(replace(cfg, roads=windows), args.out / "vecto",
-                               "VECTO Long Haul, 10 km windows")
-            print(vres.table)
-            doc["vecto"] = vres.to_json()["methods"]
-            if args.vecto_only:
-                doc = {"methods": vres.to_json()["methods"]}
-    if args.json:
-        print(json.dumps(doc))
-    return 0
+    return cfg
+
+
+def _vecto(args: argparse.Namespace, cfg: Any, ev: Any, doc: dict) -> dict:
+    """``--vecto``: the same comparison on 10 km windows of VECTO's Long Haul cycle."""
+    vdir = Path(cfg.vecto_dir)
+    if not (vdir / "Long_Haul.vdri").exists():
+        print(f"VECTO comparison skipped: {vdir / 'Long_Haul.vdri'} not found")
+        doc["vecto"] = {"skipped": f"{vdir} not found"}
+        return doc
+    windows = tuple(ev.vecto_windows(vdir))
+    if args.quick:
+        windows = windows[:2]
+    vres = ev.evaluate(replace(cfg, roads=windows), args.out / "vecto",
+                       "VECTO Long Haul, 10 km windows")
+    print(vres.table)
+    doc["vecto"] = vres.to_json()["methods"]
+    if args.vecto_only:
+        doc = {"methods": vres.to_json()["methods"]}
+    return doc
 
 
 # -- npc demo ----------------------------------------------------------------------------------
