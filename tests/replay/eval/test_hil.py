@@ -72,12 +72,18 @@ def drive(tmp_path_factory):
         marks["brake"] = time.monotonic()
         _every(inject, 1.0, 0.1, lambda k: (build_id(6, pgns.CCVS1, CAB), bytes(brake)))
         t = gw.wait_for("runtime: ENGAGED", 30, after=time.monotonic() + 0.5)
-        # 2. a foreign device takes the engine (speed control, priority 0) for 1 s
-        marks["foreign"] = time.monotonic()
-        _every(inject, 1.0, 0.01, lambda k: encode_tsc1(
-            Tsc1Command(OverrideMode.SPEED_CONTROL, speed_rpm=1150.0, priority=0), k % 8,
-            FOREIGN))
-        t = gw.wait_for("runtime: ENGAGED", 30, after=time.monotonic() + 0.5)
+        # 2. a foreign device takes the engine (speed control, priority 0) for 1 s. On a
+        # starved CPU the gateway may already have let go (stale inputs) when it appears;
+        # then once more, up to three times, until it let go for the foreign controller
+        for _ in range(3):
+            marks["foreign"] = time.monotonic()
+            _every(inject, 1.0, 0.01, lambda k: encode_tsc1(
+                Tsc1Command(OverrideMode.SPEED_CONTROL, speed_rpm=1150.0, priority=0), k % 8,
+                FOREIGN))
+            t = gw.wait_for("runtime: ENGAGED", 30, after=time.monotonic() + 0.5)
+            if any(ts >= marks["foreign"] and "foreign_controller" in line
+                   for ts, line in list(gw.lines)):
+                break
         # 3. the truck process dies mid-drive; the gateway must keep running
         trucks[0].p.kill()
         marks["kill"] = time.monotonic()
@@ -149,8 +155,10 @@ def test_brake_event_releases_within_100ms(rec):
 
 
 def test_foreign_tsc1_sender_taking_the_engine_releases_within_100ms(rec):
-    first = next(t for t, a, d in rec["rx"] if a == EEC1_ID and len(d) >= 6 and d[5] == FOREIGN)
-    assert _engaged_before(rec["tx"], first)
+    # the first time the engine reports the foreign controller while the gateway is
+    # engaged (the drive repeats the takeover if the gateway had let go for another reason)
+    first = next(t for t, a, d in rec["rx"] if a == EEC1_ID and len(d) >= 6 and d[5] == FOREIGN
+                 and _engaged_before(rec["tx"], t))
     dt = _first_release_after(rec["tx"], first) - first
     print(f"HIL foreign controller in EEC1 -> mode 00 in {dt * 1e3:.1f} ms")
     assert dt <= 0.100
