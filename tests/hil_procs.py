@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import can
 
@@ -81,3 +82,22 @@ def predictor_args() -> list[str]:
     if (default_model_dir() / "step.onnx").is_file():
         return []
     return ["--set", 'planner.predictor="test-double"']
+
+
+def demo_route_file(directory: Path) -> Path:
+    """The demo route as an ``npc run --route`` file in ``directory``."""
+    from replay.eval.closed_loop import write_route_csv_rows
+    from replay.truck.scenarios import demo_route
+
+    route = directory / "route.csv"
+    route.write_text(write_route_csv_rows(demo_route()))
+    return route
+
+
+def recording_gateway(directory: Path, bus: list[str]) -> tuple[Proc, Path]:
+    """``npc run`` on the demo route at 22 m/s on ``bus``, recording to
+    ``directory/gateway.mcap``: (the process, the recording's path)."""
+    rec = directory / "gateway.mcap"
+    gw = Proc(npc("-v", "run", "--route", str(demo_route_file(directory)), "--record",
+                  str(rec), "--target-speed", "22.0", *predictor_args(), *bus))
+    return gw, rec

@@ -110,8 +110,12 @@ class Optimizer:
         pred = np.asarray(predictions, dtype=np.float64)[best]
         l_f = fut.shape[0]
         ds = self.config.ds
-        cost = PlanCost(float(total[best]), float(self.config.w1 * fuel[best]),
-                        float(self.config.w2 * dev[best]), float(fuel[best]),
+        fuel_part = float(self.config.w1 * fuel[best])
+        price = self.config.time_price if time_price is None else float(time_price)
+        # the rest of the cost: the mean-speed term, or the price of time when one is set
+        rest = float(total[best]) - fuel_part if price > 0.0 else float(
+            self.config.w2 * dev[best])
+        cost = PlanCost(float(total[best]), fuel_part, rest, float(fuel[best]),
                         float(mean_v[best]))
         v0 = float(fut[0, 0]) if v_start is None else float(v_start)
         return Plan(

@@ -249,19 +249,47 @@ def planning_position(store: object, s_now: float | None, v_now: float | None,
     return float(s_now), float(v_now)
 
 
-class PccPlanner:
+class PhysicsPlanner:
+    """What the physics planners (``PccPlanner``, ``pcc_rule.RulePccPlanner``) share: the
+    planning interface of ``gateway.plan.planner.Planner`` around ``_plan``, counting
+    steps and failures. ``store`` (primitive store or history) is accepted for interface
+    parity and used only to find ``s_now`` / ``v_now`` when they are not given."""
+
+    name = "physics"
+
+    def __init__(self, model: PccVehicleModel, route: RouteTracker | None, config: Any,
+                 v_target: float) -> None:
+        self.model = model
+        self.route = route
+        self.config = config
+        self.v_target = float(v_target)
+        self.steps = 0
+        self.failures = 0
+
+    def plan(self, t: float, store: object = None, v_now: float | None = None, *,
+             s_now: float | None = None, v_target: float | None = None,
+             lookahead: LookAhead | None = None) -> Plan:
+        """One planning step at trip distance ``s_now`` and speed ``v_now``."""
+        self.steps += 1
+        try:
+            return self._plan(t, store, v_now, s_now, v_target, lookahead)
+        except PlanningError:
+            self.failures += 1
+            raise
+
+    def _plan(self, t: float, store: object, v_now: float | None, s_now: float | None,
+              v_target: float | None, la: LookAhead | None) -> Plan:
+        raise NotImplementedError
+
+
+class PccPlanner(PhysicsPlanner):
     """PCC planning step with the interface of ``gateway.plan.planner.Planner``."""
 
     name = "pcc"
 
     def __init__(self, model: PccVehicleModel, route: RouteTracker | None = None, *,
                  config: PccConfig | None = None, v_target: float = 22.0) -> None:
-        self.model = model
-        self.route = route
-        self.config = config or PccConfig()
-        self.v_target = float(v_target)
-        self.steps = 0
-        self.failures = 0
+        super().__init__(model, route, config or PccConfig(), v_target)
 
     @staticmethod
     def from_gateway_config(config: Any, route: RouteTracker | None,
@@ -274,19 +302,6 @@ class PccPlanner:
                         v_max=float(lim.max_speed_mps) - 0.2)
         return PccPlanner(model or PccVehicleModel(), route, config=cfg,
                           v_target=float(p.target_speed_mps))
-
-    def plan(self, t: float, store: object = None, v_now: float | None = None, *,
-             s_now: float | None = None, v_target: float | None = None,
-             lookahead: LookAhead | None = None) -> Plan:
-        """One planning step at trip distance ``s_now`` and speed ``v_now``. ``store``
-        (primitive store or history) is accepted for interface parity and used only to
-        find ``s_now`` / ``v_now`` when they are not given."""
-        self.steps += 1
-        try:
-            return self._plan(t, store, v_now, s_now, v_target, lookahead)
-        except PlanningError:
-            self.failures += 1
-            raise
 
     def _plan(self, t: float, store: object, v_now: float | None, s_now: float | None,
               v_target: float | None, la: LookAhead | None) -> Plan:

@@ -43,7 +43,7 @@ import numpy as np
 
 from gateway.features import DS, L_F
 from gateway.plan.dp import RPM_PER_RAD_S
-from gateway.plan.pcc import PccVehicleModel, planning_position
+from gateway.plan.pcc import PccVehicleModel, PhysicsPlanner, planning_position
 from gateway.plan.road import LookAhead, RouteState, RouteTracker
 from gateway.plan.types import Plan, PlanCost, PlanningError
 
@@ -299,19 +299,14 @@ def plan_rule(model: PccVehicleModel, cfg: RulePccConfig, theta: np.ndarray, v0:
     )
 
 
-class RulePccPlanner:
+class RulePccPlanner(PhysicsPlanner):
     """Rule-based PCC with the interface of ``gateway.plan.planner.Planner``."""
 
     name = "pcc_rule"
 
     def __init__(self, model: PccVehicleModel, route: RouteTracker | None = None, *,
                  config: RulePccConfig | None = None, v_target: float = 22.0) -> None:
-        self.model = model
-        self.route = route
-        self.config = config or RulePccConfig()
-        self.v_target = float(v_target)
-        self.steps = 0
-        self.failures = 0
+        super().__init__(model, route, config or RulePccConfig(), v_target)
 
     @staticmethod
     def from_gateway_config(config: Any, route: RouteTracker | None,
@@ -328,16 +323,6 @@ class RulePccPlanner:
                             w1=float(p.w_fuel), w2=float(p.w_speed))
         return RulePccPlanner(model or PccVehicleModel(), route, config=cfg,
                               v_target=float(p.target_speed_mps))
-
-    def plan(self, t: float, store: object = None, v_now: float | None = None, *,
-             s_now: float | None = None, v_target: float | None = None,
-             lookahead: LookAhead | None = None) -> Plan:
-        self.steps += 1
-        try:
-            return self._plan(t, store, v_now, s_now, v_target, lookahead)
-        except PlanningError:
-            self.failures += 1
-            raise
 
     def _plan(self, t: float, store: object, v_now: float | None, s_now: float | None,
               v_target: float | None, la: LookAhead | None) -> Plan:

@@ -32,7 +32,7 @@ from gateway.j1939.tsc1 import checksum_status, decode_tsc1, encode_tsc1
 from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
 from replay.eval.closed_loop import write_route_csv_rows
 from replay.truck.scenarios import demo_route
-from tests.hil_procs import Proc, bus_args, npc, open_udp, predictor_args, truck
+from tests.hil_procs import Proc, bus_args, npc, open_udp, predictor_args, recording_gateway, truck
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -53,12 +53,8 @@ def _every(bus: can.BusABC, seconds: float, period: float, make) -> None:
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory):
     d = tmp_path_factory.mktemp("hil")
-    route = d / "route.csv"
-    route.write_text(write_route_csv_rows(demo_route()))
     bus = bus_args()
-    rec = d / "gateway.mcap"
-    gw = Proc(npc("-v", "run", "--route", str(route), "--record", str(rec),
-                  "--target-speed", "22.0", *predictor_args(), *bus))
+    gw, rec = recording_gateway(d, bus)
     inject = open_udp(bus)
     marks: dict[str, float] = {}
     trucks = []

@@ -29,12 +29,11 @@ from gateway.j1939.ids import build_id, pgn_of
 from gateway.j1939.tsc1 import decode_tsc1
 from gateway.j1939.tsc1_types import OverrideMode
 from gateway.service.core import TOPIC_ADDRESS
-from replay.eval.closed_loop import recorded_outputs, write_route_csv_rows
+from replay.eval.closed_loop import recorded_outputs
 from replay.mcap.reader import McapRecording
-from replay.truck.scenarios import demo_route
-from tests.hil_procs import Proc, npc, predictor_args, truck
 from tests.hil_procs import bus_args as _bus_args
 from tests.hil_procs import open_udp as _open
+from tests.hil_procs import recording_gateway, truck
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -58,12 +57,8 @@ def _flood(bus: can.BusABC) -> None:
 @pytest.fixture(scope="module")
 def contest(tmp_path_factory):
     d = tmp_path_factory.mktemp("hil-hostile")
-    route = d / "route.csv"
-    route.write_text(write_route_csv_rows(demo_route()))
     bus = _bus_args()
-    rec = d / "gateway.mcap"
-    gw = Proc(npc("-v", "run", "--route", str(route), "--record", str(rec),
-                  "--target-speed", "22.0", *predictor_args(), *bus))
+    gw, rec = recording_gateway(d, bus)
     inject = _open(bus)
     tr = None
     marks: dict[str, float] = {}
