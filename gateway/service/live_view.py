@@ -23,6 +23,7 @@ import json
 import logging
 import math
 import pickle
+import select
 import socket
 import struct
 import threading
@@ -77,8 +78,10 @@ class LiveView:
     a spawned child process (:func:`_serve`), so the gateway's process gains no thread
     and holds the GIL only to pickle a message (about 10 us) and hand it to a
     non-blocking ``SOCK_SEQPACKET`` socket; a full socket drops the message and counts
-    it. A channel's schema travels once, with its first message. The child ends when
-    :meth:`close` asks or the gateway's end of the socket goes away."""
+    it. The gateway's own outputs (plan, status, events: a few a second) have a socket
+    of their own, read first, so a flood of decoded frames the server cannot keep up
+    with never crowds them out. A channel's schema travels once, with its first message.
+    The child ends when :meth:`close` asks or the gateway's ends of the sockets go away."""
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
                  start_timeout_s: float = 30.0) -> None:
@@ -93,21 +96,26 @@ class LiveView:
         ctx = mp.get_context("spawn")
         self._tx, rx = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self._tx.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
+        self._tx_out, rx_out = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self._tx_out.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
         self._counts = ctx.RawArray("q", 2)  # published, dropped (in the child)
         ready_rx, ready_tx = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(target=_serve, name="npc-foxglove", daemon=True,
-                                 args=(rx, host, port, ready_tx, self._counts))
+                                 args=(rx, rx_out, host, port, ready_tx, self._counts))
         self._proc.start()
         rx.close()
+        rx_out.close()
         ready_tx.close()
         got = ready_rx.recv() if ready_rx.poll(start_timeout_s) else "no answer"
         ready_rx.close()
         if not isinstance(got, int):
             self._tx.close()
+            self._tx_out.close()
             self._proc.join(5.0)
             raise ConfigError(f"--foxglove: the live view did not start on {host}:{port}: "
                               f"{got}")
         self._tx.setblocking(False)
+        self._tx_out.setblocking(False)
         self.host, self._port = host, got
         self._schema_sent: set[str] = set()
         self._dropped = 0
@@ -137,7 +145,7 @@ class LiveView:
         try:
             data = pickle.dumps((topic, schema_name, schema if first else None, obj,
                                  log_time_ns), protocol=pickle.HIGHEST_PROTOCOL)
-            self._tx.send(data)
+            (self._tx if topic in (FRAME, DECODED) else self._tx_out).send(data)
         except Exception:  # full (BlockingIOError), closed, too large or unpicklable
             self._dropped += 1
             return
@@ -155,10 +163,30 @@ class LiveView:
             self._proc.terminate()
             self._proc.join(5.0)
         self._tx.close()
+        self._tx_out.close()
 
 
-def _serve(rx: socket.socket, host: str, port: int, ready: Any, counts: Any) -> None:
-    """The live view's process: the Foxglove server, fed by ``rx`` until ``None`` or EOF."""
+def _items(rx: socket.socket, rx_out: socket.socket) -> Any:
+    """The messages of both sockets, the gateway's outputs (``rx_out``) first, until
+    ``None`` arrives or both ends are gone."""
+    socks = [rx_out, rx]
+    while socks:
+        ready, _, _ = select.select(socks, [], [], 1.0)
+        for s in [x for x in socks if x in ready]:  # rx_out before rx
+            data = s.recv(MAX_MESSAGE)
+            if not data:
+                socks.remove(s)
+                continue
+            item = pickle.loads(data)
+            if item is None:
+                return
+            yield item
+
+
+def _serve(rx: socket.socket, rx_out: socket.socket, host: str, port: int, ready: Any,
+           counts: Any) -> None:
+    """The live view's process: the Foxglove server, fed by ``rx`` (decoded frames) and
+    ``rx_out`` (the gateway's outputs) until ``None`` or EOF."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the gateway, which stops us
@@ -175,7 +203,7 @@ def _serve(rx: socket.socket, host: str, port: int, ready: Any, counts: Any) -> 
     channels: dict[str, Any] = {}
     decoder: Any = None
     try:
-        while (data := rx.recv(MAX_MESSAGE)) and (item := pickle.loads(data)) is not None:
+        for item in _items(rx, rx_out):
             topic, schema_name, schema, obj, t_ns = item
             try:
                 if topic == FRAME:
