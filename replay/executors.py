@@ -24,6 +24,7 @@ import argparse
 import os
 import signal
 import threading
+import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -230,6 +231,11 @@ class _Pool:
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
         try:
             fut = self.executor.submit(_call, self.func, index, item)
+        except BrokenProcessPool:
+            # a worker died after the last result came back and before this submit:
+            # the error names the item that worker had, not the one not yet sent
+            first = next(iter(self.pending.values()), (index, item))
+            raise self._died(*first) from None
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         self.pending[fut] = (index, item)
@@ -270,13 +276,19 @@ class _Pool:
             while not self.started.empty():
                 i, pid = self.started.get()
                 self.taken[pid] = i
-        for p in list(self.processes.values()):
-            p.join(STOP_TIMEOUT_S)
-        lost = [(pid, p.exitcode) for pid, p in list(self.processes.items())
-                if self.taken.get(pid, -1) in self.items]
+        procs = [(pid, p) for pid, p in list(self.processes.items())
+                 if self.taken.get(pid, -1) in self.items]
+        # the pool's own thread reaps workers too: a join that races it can see no exit
+        # code for a worker already gone, so ask again until each has one (bounded)
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        for _, p in procs:
+            p.join(max(0.0, deadline - time.monotonic()))
+            while p.exitcode is None and time.monotonic() < deadline:
+                p.join(0.02)
+        lost = [(pid, p.exitcode) for pid, p in procs]
         # the pool terminates the other workers once one has died: the one whose exit
         # was not that SIGTERM is the one that died
-        lost.sort(key=lambda pe: pe[1] == -signal.SIGTERM)
+        lost.sort(key=lambda pe: (pe[1] is None, pe[1] == -signal.SIGTERM))
         if lost:
             pid, code = lost[0]
             index = self.taken[pid]

@@ -10,6 +10,7 @@ import sys
 import textwrap
 import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -111,6 +112,27 @@ def test_stopping_early_stops_the_workers() -> None:
 
 
 def test_a_worker_that_dies_is_an_error_not_a_hang() -> None:
+    with pytest.raises(WorkerDied, match=r"exited with code 3 while working on item 1 \(1\)"):
+        list(pool_results(_exit_on_one, range(4), 2, start_method="fork"))
+    assert _pool_workers() == []
+
+
+class _SubmitsLate(ProcessPoolExecutor):
+    """Holds each submit after the first two until the pool is broken: the order a
+    loaded machine can produce (item 0's result read after item 1's worker died)."""
+
+    def submit(self, fn, /, *args, **kwargs):  # type: ignore[no-untyped-def,override]
+        self.calls = getattr(self, "calls", 0) + 1
+        if self.calls > 2:
+            deadline = time.monotonic() + 30.0
+            while not self._broken and time.monotonic() < deadline:  # type: ignore[attr-defined]
+                time.sleep(0.01)
+        return super().submit(fn, *args, **kwargs)
+
+
+def test_a_worker_that_dies_before_the_next_submit_is_named(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr("replay.executors.ProcessPoolExecutor", _SubmitsLate)
     with pytest.raises(WorkerDied, match=r"exited with code 3 while working on item 1 \(1\)"):
         list(pool_results(_exit_on_one, range(4), 2, start_method="fork"))
     assert _pool_workers() == []
