@@ -27,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="model directory (default: the shipped model if present)")
     parser.add_argument("--test-double", action="store_true",
                         help="use the physics test double even if a model is present")
+    parser.add_argument("--seeds", action="store_true",
+                        help="add the physics seeds (planner.physics_seeds: the spec-sheet "
+                             "DP's member profiles, 40 t) to the candidates")
     parser.add_argument("--iterations", type=int, default=200, help="timed steps")
     parser.add_argument("--warmup", type=int, default=10, help="untimed steps first")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
@@ -87,7 +90,13 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
     s_route = np.arange(0.0, s_now + 20_000.0, 50.0)
     route = Route.from_arrays(s_route, 300.0 + 25.0 * np.sin(s_route / 1400.0)
                               + 6.0 * np.sin(s_route / 380.0))
-    planner = Planner(predictor, RouteTracker(route), futures=FutureConfig(x=x))
+    seeds = None
+    if getattr(args, "seeds", False):
+        from gateway.plan.pcc import PccVehicleModel
+        from gateway.plan.seeds import PhysicsSeeds
+
+        seeds = PhysicsSeeds(PccVehicleModel(mass_kg=40_000.0))
+    planner = Planner(predictor, RouteTracker(route), futures=FutureConfig(x=x), seeds=seeds)
     v_now = 22.0
 
     t0 = time.perf_counter()
@@ -102,7 +111,7 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
     assert la is not None
     n_part = min(50, args.iterations)
     parts: dict[str, list[float]] = {"futures": [], "predict": [], "optimize": [],
-                                     "past": []}
+                                     "past": [], "seeds": []}
     samples = planner.past.sample(store, s_now).samples
     latest = latest_window(store, s_now)
     for _ in range(n_part):
@@ -115,6 +124,9 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         t3 = time.perf_counter()
         sample_primitives(store, s_now)
         t4 = time.perf_counter()
+        if seeds is not None:
+            seeds.futures(v_now, planner.config.v_target, la.theta, la.v_limit)
+        parts["seeds"].append((time.perf_counter() - t4) * 1e3)
         parts["futures"].append((t1 - t0) * 1e3)
         parts["predict"].append((t2 - t1) * 1e3)
         parts["optimize"].append((t3 - t2) * 1e3)
@@ -122,6 +134,7 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
     figures: dict[str, float | int | str] = {
         "predictor": name,
         "candidates": x * x,
+        "seeds": planner.plan(0.0, store, v_now, s_now=s_now).n_candidates - x * x,
         "iterations": args.iterations,
         "p50_ms": _percentile(ms, 50),
         "p99_ms": _percentile(ms, 99),
@@ -136,7 +149,8 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         from gateway.plan.predict import load_predictor
 
         naive = load_predictor(_model_dir(args), threads=args.threads, naive=True)
-        naive_planner = Planner(naive, RouteTracker(route), futures=FutureConfig(x=x))
+        naive_planner = Planner(naive, RouteTracker(route), futures=FutureConfig(x=x),
+                                seeds=seeds)
         naive_planner.plan(0.0, store, v_now, s_now=s_now)
         naive_ms = _time_steps(naive_planner, store, v_now, s_now, args.naive_iterations)
         figures["naive_p50_ms"] = _percentile(naive_ms, 50)

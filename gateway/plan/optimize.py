@@ -36,10 +36,16 @@ class OptimizerConfig:
     indifference: float = 0.02
     # price of time [L/s] instead of the mean-speed term (0 = the paper's cost)
     time_price: float = 0.0
+    # fuel value of the kinetic energy a candidate leaves below the target at the end:
+    # terminal_l_per_j x 1/2 m (v_t^2 - v_end^2)+, with m = terminal_mass_kg (0 = none;
+    # the paper's candidates all end at the target, the physics seeds need not)
+    terminal_mass_kg: float = 0.0
+    terminal_l_per_j: float = 0.0
     ds: float = DS
 
     def __post_init__(self) -> None:
-        if not (self.w1 >= 0 and self.w2 >= 0 and self.time_price >= 0):
+        if not (self.w1 >= 0 and self.w2 >= 0 and self.time_price >= 0
+                and self.terminal_mass_kg >= 0 and self.terminal_l_per_j >= 0):
             raise ValueError(f"optimizer weights must be >= 0, got {self.w1}, {self.w2}, "
                              f"{self.time_price}")
         if not 0.0 <= self.indifference < 1.0:
@@ -61,11 +67,11 @@ class Optimizer:
         self.config = config or OptimizerConfig()
 
     def costs(self, futures: np.ndarray, predictions: np.ndarray, v_target: float,
-              time_price: float | None = None
+              time_price: float | None = None, terminal_mass_kg: float | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per candidate: total cost (NaN = excluded), fuel [L], mean v, |mean v - v_t|.
-        ``time_price`` overrides the configured one for this call (a planner that
-        derives it per step)."""
+        ``time_price`` and ``terminal_mass_kg`` override the configured ones for this
+        call (a planner that derives them per step)."""
         price = self.config.time_price if time_price is None else float(time_price)
         fut = np.asarray(futures, dtype=np.float64)
         pred = np.asarray(predictions, dtype=np.float64)
@@ -82,16 +88,34 @@ class Optimizer:
                 total = self.config.w1 * fuel + price * durations(fut, self.config.ds)
             else:
                 total = self.config.w1 * fuel + self.config.w2 * dev
+            total = total + self.terminal(fut[:, -1, 0], v_target, terminal_mass_kg)
         ok &= np.isfinite(total)
         total = np.where(ok, total, np.nan)
         return total, fuel, mean_v, dev
 
+    def terminal(self, v_end: np.ndarray, v_target: float, mass_kg: float | None = None
+                 ) -> np.ndarray:
+        """(n,) fuel value [L] of the kinetic energy missing below the target at the end
+        (x w1; zero when no terminal mass is configured; ``mass_kg`` overrides it)."""
+        c = self.config
+        m = c.terminal_mass_kg if mass_kg is None or c.terminal_mass_kg <= 0.0 \
+            else float(mass_kg)
+        if m <= 0.0 or c.terminal_l_per_j <= 0.0:
+            return np.zeros(v_end.shape[0])
+        short = np.maximum(v_target * v_target - v_end * v_end, 0.0)
+        return c.w1 * c.terminal_l_per_j * 0.5 * m * short
+
     def optimize(self, t: float, futures: np.ndarray, predictions: np.ndarray,
                  v_target: float, s_start: float, v_start: float | None = None,
-                 time_price: float | None = None) -> Plan:
+                 time_price: float | None = None, terminal_mass_kg: float | None = None,
+                 tiebreak: np.ndarray | None = None) -> Plan:
+        """The plan of the cheapest candidate; within the indifference band the one nearest
+        the target speed, or, given ``tiebreak`` (n,), the one cheapest by it (a second
+        opinion on costs the model cannot tell apart; NaN never wins)."""
         if not np.isfinite(v_target):
             raise PlanningError(f"target speed is not finite: {v_target}")
-        total, fuel, mean_v, dev = self.costs(futures, predictions, v_target, time_price)
+        total, fuel, mean_v, dev = self.costs(futures, predictions, v_target, time_price,
+                                              terminal_mass_kg)
         ok = np.flatnonzero(np.isfinite(total))
         if ok.size == 0:
             raise PlanningError(f"all {total.shape[0]} candidates are NaN/inf or none given")
@@ -102,7 +126,11 @@ class Optimizer:
         if band > 0.0:
             near = ranking[total[ranking] <= total[ranking[0]] + band]
             if near.size > 1:
-                track = np.abs(fut_all[near, :, 0] - v_target).mean(axis=1)
+                if tiebreak is not None:
+                    second = np.asarray(tiebreak, dtype=np.float64)[near]
+                    track = np.where(np.isfinite(second), second, np.inf)
+                else:
+                    track = np.abs(fut_all[near, :, 0] - v_target).mean(axis=1)
                 pick = int(near[int(np.argmin(track))])
                 ranking = np.concatenate(([pick], ranking[ranking != pick]))
         best = int(ranking[0])

@@ -48,6 +48,7 @@ from gateway.plan.dp import (
     RPM_PER_RAD_S,
     DpProblem,
     DrivelineModel,
+    Rollout,
     ShiftRule,
     Transitions,
     geared_transitions,
@@ -204,6 +205,11 @@ class PccConfig:
     tracking_weights: tuple[float, ...] = (0.0003, 0.001, 0.003, 0.01)  # [L/(m/s)^2/stage]
     terminal_kinetic: bool = True  # value of the kinetic energy left at the horizon's end
     terminal_g_per_kwh: float = 200.0  # what that energy would cost to make again
+    # "paper": w1 fuel + w2 |mean v - v_t| (NPC's cost); "time": w1 fuel + lambda x time,
+    # the oracle's cost on the look-ahead, lambda the price at which holding v_t on a flat
+    # road is optimal in the planner's own model (time_price_l_per_s overrides it)
+    cost: str = "paper"
+    time_price_l_per_s: float | None = None
     max_dv: float = 0.8  # largest speed change per 50 m stage considered [m/s]
     l_f: int = L_F
     ds: float = DS
@@ -213,6 +219,8 @@ class PccConfig:
             raise ValueError(f"invalid PccConfig: {self}")
         if self.under_mps < 0 or self.over_mps < 0 or self.w1 < 0 or self.w2 < 0:
             raise ValueError(f"invalid PccConfig: {self}")
+        if self.cost not in ("paper", "time"):
+            raise ValueError(f"PccConfig.cost must be 'paper' or 'time', got {self.cost!r}")
 
     def window(self, v_target: float) -> tuple[float, float]:
         lo = max(self.v_min, v_target - self.under_mps)
@@ -220,6 +228,27 @@ class PccConfig:
         if hi <= lo:
             raise PlanningError(f"empty PCC speed window around {v_target:.2f} m/s")
         return lo, hi
+
+
+class MassModels:
+    """A physics model at the mass the truck reports: ``get(mass_kg)`` is the base model
+    with that mass (rounded to 100 kg, so that an estimate wandering by a few kilograms
+    does not rebuild it; the last one kept), the base model when no mass is given."""
+
+    def __init__(self, base: Any) -> None:
+        self.base = base
+        self._last: tuple[float, Any] | None = None
+
+    def get(self, mass_kg: float | None) -> Any:
+        if mass_kg is None or not math.isfinite(mass_kg) or not hasattr(self.base,
+                                                                        "with_mass"):
+            return self.base
+        m = round(float(mass_kg) / 100.0) * 100.0
+        if abs(m - float(self.base.mass_kg)) < 1.0:
+            return self.base
+        if self._last is None or self._last[0] != m:
+            self._last = (m, self.base.with_mass(m))
+        return self._last[1]
 
 
 def _segment_slopes(la: LookAhead) -> np.ndarray:
@@ -260,6 +289,7 @@ class PhysicsPlanner:
     def __init__(self, model: PccVehicleModel, route: RouteTracker | None, config: Any,
                  v_target: float) -> None:
         self.model = model
+        self.models = MassModels(model)
         self.route = route
         self.config = config
         self.v_target = float(v_target)
@@ -268,9 +298,11 @@ class PhysicsPlanner:
 
     def plan(self, t: float, store: object = None, v_now: float | None = None, *,
              s_now: float | None = None, v_target: float | None = None,
-             lookahead: LookAhead | None = None) -> Plan:
-        """One planning step at trip distance ``s_now`` and speed ``v_now``."""
+             lookahead: LookAhead | None = None, mass_kg: float | None = None) -> Plan:
+        """One planning step at trip distance ``s_now`` and speed ``v_now``; ``mass_kg``
+        (the ECU's estimate from the bus, CVW) replaces the model's mass when given."""
         self.steps += 1
+        self.model = self.models.get(mass_kg)
         try:
             return self._plan(t, store, v_now, s_now, v_target, lookahead)
         except PlanningError:
@@ -296,7 +328,7 @@ class PccPlanner(PhysicsPlanner):
                             model: PccVehicleModel | None = None) -> PccPlanner:
         """From ``gateway.service.config.GatewayConfig`` (planner weights, target, limits)."""
         p, lim = config.planner, config.limits
-        cfg = PccConfig(w1=float(p.w_fuel), w2=float(p.w_speed),
+        cfg = PccConfig(w1=float(p.w_fuel), w2=float(p.w_speed), cost=str(p.cost),
                         under_mps=min(2.5, float(lim.speed_window_mps) - 0.3),
                         v_min=float(lim.min_speed_mps) + 0.2,
                         v_max=float(lim.max_speed_mps) - 0.2)
@@ -333,10 +365,33 @@ def multipliers(n: int) -> np.ndarray:
     return np.sort(np.concatenate([sparse, np.linspace(0.0, 0.8, n - sparse.size)]))
 
 
-def plan_pcc(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float,
-             v_target: float, *, t: float = 0.0, s_start: float = 0.0,
-             extra_info: dict[str, float | int | str] | None = None) -> Plan:
-    """The PCC DP on one look-ahead: ``theta`` (l_f,) segment slopes [rad]."""
+def flat_time_price(model: DrivelineModel, v_target: float, ds: float = DS,
+                    span: float = 1.5, dv: float = 0.25) -> float:
+    """The price of time [L/s] at which holding ``v_target`` on a flat road is optimal
+    in ``model``: with fuel per metre g(v), d/dv (g(v) + lambda / v) = 0 at v_t gives
+    lambda = v_t^2 g'(v_t). g' is the median of the rising steps of g over v_t +/-
+    ``span`` every ``dv``: a gear change makes g step down (the economy rule shifts up),
+    and a local difference across it would price time at zero or below."""
+    v = v_target + np.arange(-span, span + 0.5 * dv, dv)
+    v = v[v > 1.0]
+    tr = model.transitions(v, v, np.zeros(v.shape[0]), ds)
+    g = np.asarray(tr.fuel_l, dtype=np.float64) / ds
+    d = np.diff(g) / dv
+    d = d[np.isfinite(d) & (d > 0.0)]
+    lam = v_target * v_target * float(np.median(d)) if d.size else math.nan
+    if not math.isfinite(lam) or lam <= 0.0:
+        raise PlanningError(f"no positive price of time at {v_target:.2f} m/s in the model")
+    return lam
+
+
+def paper_cost_members(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float,
+                       v_target: float, time_prices: tuple[float, ...] = ()
+                       ) -> tuple[np.ndarray, np.ndarray, Rollout]:
+    """The paper-cost DP's members, solved in one pass and rolled out from ``v0``: the
+    Lagrange multipliers (n_multipliers,), the quadratic tracking weight of every member
+    (B,) and the rollouts (B members, l_f stages). Each member is a physically sensible
+    3 km speed profile for a different trade of fuel against speed. ``time_prices``
+    [L/s] add members after those that price time instead (``fuel + lambda dt``)."""
     lo, hi = cfg.window(v_target)
     vg = speed_grid(lo, hi, v0, cfg.n_speeds)
     pen = cfg.under_penalty_per_mps * np.maximum(lo - vg, 0.0) \
@@ -347,8 +402,10 @@ def plan_pcc(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float
     # members: the Lagrangian ones (linear in v, mu > 0 rewards speed), then ones that
     # track the target quadratically (they find the profiles near the target speed that
     # the linear relaxation jumps over)
-    a = np.concatenate([-cfg.w2 * mus / n, np.zeros(kap.size)])
-    q = np.concatenate([np.zeros(mus.size), kap])
+    lams = np.asarray(time_prices, dtype=np.float64)
+    a = np.concatenate([-cfg.w2 * mus / n, np.zeros(kap.size + lams.size)])
+    q = np.concatenate([np.zeros(mus.size), kap, np.zeros(lams.size)])
+    lam = np.concatenate([np.zeros(mus.size + kap.size), lams])
     terminal = np.zeros((a.shape[0], vg.shape[0]))
     if cfg.terminal_kinetic:
         c_ke = model.fuel_per_joule_l(cfg.terminal_g_per_kwh)
@@ -357,11 +414,22 @@ def plan_pcc(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float
         short = np.maximum(v_target ** 2 - vg ** 2, 0.0)
         terminal += cfg.w1 * c_ke * 0.5 * model.mass_kg * short[None, :]
     pb = DpProblem(theta=np.asarray(theta, np.float64), v_grid=vg, a=a,
-                   lam=np.zeros(a.shape[0]), terminal=terminal, penalty=pen, w_fuel=cfg.w1,
+                   lam=lam, terminal=terminal, penalty=pen, w_fuel=cfg.w1,
                    ds=cfg.ds, max_dv=cfg.max_dv, accel_penalty=cfg.accel_penalty, q=q,
                    v_ref=float(v_target))
-    sol = solve_dp(model, pb)
-    ro = rollout(model, sol, v0)
+    return mus, q, rollout(model, solve_dp(model, pb), v0)
+
+
+def plan_pcc(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float,
+             v_target: float, *, t: float = 0.0, s_start: float = 0.0,
+             extra_info: dict[str, float | int | str] | None = None) -> Plan:
+    """The PCC DP on one look-ahead: ``theta`` (l_f,) segment slopes [rad]."""
+    if cfg.cost == "time":
+        return plan_time_priced(model, cfg, theta, v0, v_target, t=t, s_start=s_start,
+                                extra_info=extra_info)
+    lo, hi = cfg.window(v_target)
+    n = theta.shape[0]
+    mus, q, ro = paper_cost_members(model, cfg, theta, v0, v_target)
     fuel = ro.fuel_l.sum(axis=1)
     mean_v = ro.v.mean(axis=1)
     dev = np.abs(mean_v - v_target)
@@ -391,6 +459,57 @@ def plan_pcc(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float
         cost=PlanCost(float(cfg.w1 * fuel[best] + cfg.w2 * dev[best]), float(cfg.w1 * fuel[best]),
                       float(cfg.w2 * dev[best]), float(fuel[best]), float(mean_v[best])),
         ranking=ranking, costs=total, n_candidates=int(total.shape[0]), info=info,
+    )
+
+
+def plan_time_priced(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float,
+                     v_target: float, *, t: float = 0.0, s_start: float = 0.0,
+                     extra_info: dict[str, float | int | str] | None = None) -> Plan:
+    """The DP on one look-ahead with the oracle's cost: ``w1 fuel + lambda dt`` per stage,
+    the kinetic energy missing below the target at the end valued at
+    ``terminal_g_per_kwh``, the window and smoothness penalties of the paper-cost DP."""
+    lo, hi = cfg.window(v_target)
+    lam = (flat_time_price(model, v_target, cfg.ds) if cfg.time_price_l_per_s is None
+           else float(cfg.time_price_l_per_s))
+    vg = speed_grid(lo, hi, v0, cfg.n_speeds)
+    pen = cfg.under_penalty_per_mps * (np.maximum(lo - vg, 0.0) + np.maximum(vg - hi, 0.0))
+    n = theta.shape[0]
+    terminal = np.zeros((1, vg.shape[0]))
+    if cfg.terminal_kinetic:
+        c_ke = model.fuel_per_joule_l(cfg.terminal_g_per_kwh)
+        # short of the target only, as the paper-cost DP: a credit for ending faster buys
+        # speed at the end of every receding horizon (the plan on a flat road would climb
+        # to the window's top in its last kilometre)
+        short = np.maximum(v_target ** 2 - vg ** 2, 0.0)
+        terminal += cfg.w1 * c_ke * 0.5 * model.mass_kg * short[None, :]
+    pb = DpProblem(theta=np.asarray(theta, np.float64), v_grid=vg, a=np.zeros(1),
+                   lam=np.array([lam]), terminal=terminal, penalty=pen, w_fuel=cfg.w1,
+                   ds=cfg.ds, max_dv=cfg.max_dv, accel_penalty=cfg.accel_penalty)
+    ro = rollout(model, solve_dp(model, pb), v0)
+    fuel = float(ro.fuel_l[0].sum())
+    duration = float(ro.dt_s[0].sum())
+    forced = int((~ro.feasible[0]).sum())
+    total = cfg.w1 * fuel + lam * duration + float(ro.terminal[0]) + float(ro.penalty[0]) \
+        + 10.0 * cfg.w1 * forced
+    if not math.isfinite(total):
+        raise PlanningError("PCC: no feasible speed profile on this look-ahead")
+    ref = model.reference_torque_nm
+    s = s_start + cfg.ds * np.arange(1, n + 1, dtype=np.float64)
+    mean_v = float(ro.v[0].mean())
+    info: dict[str, float | int | str] = {
+        "planner": "pcc", "cost": "time", "mass_kg": float(model.mass_kg),
+        "time_price": lam, "terminal_l": float(ro.terminal[0]), "window_lo": lo,
+        "window_hi": hi, "duration_s": duration, "forced_moves": forced,
+    }
+    if extra_info:
+        info.update(extra_info)
+    return Plan(
+        t=float(t), s_start=float(s_start), v_start=float(v0), s=s, v=ro.v[0].copy(),
+        T=100.0 * ro.torque_nm[0] / ref, S=ro.rpm[0].copy(), f=ro.fuel_l[0].copy(),
+        v_target=float(v_target), index=0,
+        cost=PlanCost(total, cfg.w1 * fuel, lam * duration, fuel, mean_v),
+        ranking=np.zeros(1, dtype=np.int64), costs=np.array([total]), n_candidates=1,
+        info=info,
     )
 
 

@@ -9,7 +9,8 @@ supervisor turns into a disengage).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -19,6 +20,7 @@ from gateway.plan.optimize import Optimizer, OptimizerConfig
 from gateway.plan.predictor import Predictor
 from gateway.plan.road import LookAhead, RouteState, RouteTracker
 from gateway.plan.sampling import PastSampler, SamplerConfig, latest_window
+from gateway.plan.seeds import PhysicsSeeds
 from gateway.plan.store import History, PrimitiveStore
 from gateway.plan.types import Plan, PlanningError
 
@@ -34,6 +36,25 @@ class PlanStepConfig:
     # price at which holding v_t on a flat road is optimal, lambda = v_t^2 dF/dv / D
     time_price_auto: bool = False
     time_price_dv: float = 0.3  # [m/s]
+    # add the physics seeds (gateway.plan.seeds: the spec-sheet DP's member profiles) to
+    # the sampled candidates when the planner has a seed model; False = the paper's family
+    physics_seeds: bool = True
+    # "paper" (the optimizer's configured cost) or "time": fuel + a price of time, the
+    # price at which holding v_t on a flat road is optimal in the seed model's physics
+    # (gateway.plan.pcc.flat_time_price), or, without a seed model, the predictor's own
+    # (time_price_auto)
+    cost: str = "paper"
+    # within the indifference band: "target" (the candidate nearest the target speed) or
+    # "physics" (the one the seed model's physics finds cheapest, same cost)
+    band_tiebreak: str = "target"
+    # keep the trip on schedule: the price of time x clip(1 + late / schedule_tau_s,
+    # schedule_clip), ``late`` the seconds the trip is behind driving at the target since
+    # the schedule began (the first plan, a new target, or a gap in planning longer
+    # than schedule_gap_s); the oracle's time budget as a receding horizon can keep it.
+    # 0 = the flat-road price alone
+    schedule_tau_s: float = 0.0
+    schedule_clip: tuple[float, float] = (0.5, 2.0)
+    schedule_gap_s: float = 20.0
 
 
 def flat_pair(v_target: float, dv: float, l_f: int = L_F) -> np.ndarray:
@@ -54,6 +75,32 @@ def flat_time_price(pred_pair: np.ndarray, v_target: float, dv: float, ds: float
     return float(np.clip(lam, 0.0, 0.05)) if np.isfinite(lam) else 0.0
 
 
+class Schedule:
+    """How far the trip is behind driving at the target, as a factor on the price of
+    time: ``clip(1 + late_s / tau_s, *clip)``. The schedule (re)starts at the first call,
+    when the target changes, when time runs backwards and after a gap in planning longer
+    than ``gap_s`` (control was elsewhere: the driver's time is not the planner's debt).
+    Time and distance are arguments (bus time, trip distance): pure and replayable."""
+
+    def __init__(self, tau_s: float, clip: tuple[float, float] = (0.5, 2.0),
+                 gap_s: float = 20.0) -> None:
+        self.tau_s, self.clip, self.gap_s = float(tau_s), clip, float(gap_s)
+        self._start: tuple[float, float, float] | None = None  # t0, s0, v_target
+        self._last_t = -math.inf
+        self.late_s = 0.0
+
+    def factor(self, t: float, s: float, v_target: float) -> float:
+        st = self._start
+        if st is None or abs(st[2] - v_target) > 1e-6 or t < self._last_t \
+                or t - self._last_t > self.gap_s or v_target <= 0.0:
+            self._start = st = (t, s, v_target)
+        self._last_t = t
+        self.late_s = (t - st[0]) - (s - st[1]) / max(v_target, 0.1)
+        if self.tau_s <= 0.0:
+            return 1.0
+        return float(np.clip(1.0 + self.late_s / self.tau_s, *self.clip))
+
+
 @dataclass(frozen=True, slots=True)
 class PlanStep:
     """A plan and what it was made from (for recording and benchmarks)."""
@@ -67,8 +114,10 @@ class Planner:
     def __init__(self, predictor: Predictor, route: RouteTracker | None = None, *,
                  config: PlanStepConfig | None = None,
                  sampler: SamplerConfig | None = None, futures: FutureConfig | None = None,
-                 optimizer: OptimizerConfig | None = None) -> None:
+                 optimizer: OptimizerConfig | None = None,
+                 seeds: PhysicsSeeds | None = None) -> None:
         self.predictor = predictor
+        self.seeds = seeds if (config is None or config.physics_seeds) else None
         self.route = route
         self.config = config or PlanStepConfig()
         self.past = PastSampler(sampler)
@@ -76,25 +125,29 @@ class Planner:
         self.optimizer = Optimizer(optimizer)
         self.steps = 0
         self.failures = 0
+        self.schedule = Schedule(self.config.schedule_tau_s, self.config.schedule_clip,
+                                 self.config.schedule_gap_s)
 
     def plan(self, t: float, store: PrimitiveStore | History, v_now: float | None = None, *,
              s_now: float | None = None, v_target: float | None = None,
-             lookahead: LookAhead | None = None) -> Plan:
+             lookahead: LookAhead | None = None, mass_kg: float | None = None) -> Plan:
         return self.step(t, store, v_now, s_now=s_now, v_target=v_target,
-                         lookahead=lookahead).plan
+                         lookahead=lookahead, mass_kg=mass_kg).plan
 
     def step(self, t: float, store: PrimitiveStore | History, v_now: float | None = None, *,
              s_now: float | None = None, v_target: float | None = None,
-             lookahead: LookAhead | None = None) -> PlanStep:
+             lookahead: LookAhead | None = None, mass_kg: float | None = None) -> PlanStep:
+        """One planning step; ``mass_kg`` (the ECU's estimate from the bus, CVW) is the
+        physics seeds' mass when given (else the configured one)."""
         try:
-            return self._step(t, store, v_now, s_now, v_target, lookahead)
+            return self._step(t, store, v_now, s_now, v_target, lookahead, mass_kg)
         except PlanningError:
             self.failures += 1
             raise
 
     def _step(self, t: float, store: PrimitiveStore | History, v_now: float | None,
               s_now: float | None, v_target: float | None,
-              lookahead: LookAhead | None) -> PlanStep:
+              lookahead: LookAhead | None, mass_kg: float | None = None) -> PlanStep:
         self.steps += 1
         if s_now is None:
             if isinstance(store, PrimitiveStore):
@@ -122,9 +175,17 @@ class Planner:
             raise PlanningError(f"vehicle is off the route ({la.state.value}, "
                                 f"s = {la.s_route:.0f} m)")
         fs = self.future_sampler.sample(v0, vt, la)
-        futures = fs.futures
         c = self.config
-        if c.time_price_auto:
+        n_sampled = fs.futures.shape[0]
+        if self.seeds is not None:
+            try:
+                seeded = self.seeds.futures(v0, vt, la.theta, la.v_limit, mass_kg)
+            except PlanningError as exc:
+                raise PlanningError(f"physics seeds: {exc}") from exc
+            fs = replace(fs, futures=np.concatenate([fs.futures, seeded]))
+        futures = fs.futures
+        probe = c.time_price_auto or (c.cost == "time" and self.seeds is None)
+        if probe:
             futures = np.concatenate([futures, flat_pair(vt, c.time_price_dv, L_F)])
         try:
             pred = self.predictor.predict(samples.samples, latest, futures)
@@ -138,13 +199,47 @@ class Planner:
             raise PlanningError(f"predictor returned shape {pred.shape}, expected "
                                 f"({n}, {L_F}, 3)")
         lam = None
-        if c.time_price_auto:
+        if probe:
             lam = flat_time_price(pred[-2:], vt, c.time_price_dv)
             pred = pred[:-2]
+        elif c.cost == "time" and self.seeds is not None:
+            lam = self.price_of_time(vt, mass_kg)
+        if lam is not None and c.schedule_tau_s > 0.0:
+            factor = self.schedule.factor(float(t), float(s_now), vt)
+            lam *= factor
+        seed_mass = None if self.seeds is None else float(self.seeds.model_at(mass_kg).mass_kg)
+        second = None
+        if c.band_tiebreak == "physics" and self.seeds is not None:
+            second = self.physics_costs(fs.futures, v0, vt, lam, mass_kg)
         plan = self.optimizer.optimize(t, fs.futures, pred, vt, s_start=s_now, v_start=v0,
-                                       time_price=lam)
+                                       time_price=lam, terminal_mass_kg=seed_mass,
+                                       tiebreak=second)
+        if seed_mass is not None:
+            plan.info["mass_kg"] = seed_mass
         if lam is not None:
             plan.info["time_price"] = lam
-        plan.info.update({"tier": int(samples.tier), "anchors": int(fs.anchors.shape[0]),
+            if c.schedule_tau_s > 0.0:
+                plan.info["late_s"] = self.schedule.late_s
+        plan.info.update({"n_sampled": n_sampled, "seed": int(plan.index >= n_sampled),
+                          "tier": int(samples.tier), "anchors": int(fs.anchors.shape[0]),
                           "route_state": la.state.value, "s_route": float(la.s_route)})
         return PlanStep(plan, fs, pred)
+
+    def physics_costs(self, futures: np.ndarray, v0: float, v_target: float,
+                       lam: float | None, mass_kg: float | None) -> np.ndarray:
+        """(n,) every candidate's cost with the seed model's fuel instead of the
+        predictor's (the optimizer's own cost function)."""
+        assert self.seeds is not None
+        model = self.seeds.model_at(mass_kg)
+        fut = np.asarray(futures, dtype=np.float64)
+        v = fut[:, :, 0]
+        prev = np.concatenate([np.full((v.shape[0], 1), float(v0)), v[:, :-1]], axis=1)
+        tr = model.transitions(prev, v, fut[:, :, 2], self.optimizer.config.ds)
+        phys = np.zeros_like(fut)
+        phys[:, :, 2] = np.where(tr.feasible, tr.fuel_l, np.nan)
+        return self.optimizer.costs(fut, phys, v_target, lam, float(model.mass_kg))[0]
+
+    def price_of_time(self, v_target: float, mass_kg: float | None = None) -> float:
+        """The price of time [L/s] at ``v_target`` in the seed model (cost "time")."""
+        assert self.seeds is not None
+        return self.seeds.price(v_target, mass_kg)

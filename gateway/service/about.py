@@ -66,8 +66,8 @@ class VersionAction(argparse.Action):
 
 def _model_line(config: Any, core: Any) -> str:
     planner = config.planner
-    if planner.planner == "pcc":
-        return "none (planner pcc: no learned model)"
+    if planner.planner in ("pcc", "pcc_rule"):
+        return f"none (planner {planner.planner}: no learned model)"
     if planner.predictor == "test-double":
         return "TEST DOUBLE (physics stand-in, not NPC)"
     info = getattr(getattr(core, "predictor", None), "info", None)

@@ -48,8 +48,12 @@ class TrustSection:
 
 @dataclass(frozen=True, slots=True)
 class PlannerConfig:
-    planner: str = "npc"  # "npc" (neural) or "pcc" (physics DP baseline)
-    pcc_mass_kg: float = 40000.0  # PCC only: the mass estimate (from the ECU or the operator)
+    # "npc" (neural), "pcc" (physics DP baseline) or "pcc_rule" (rule-based, VECTO-style)
+    planner: str = "npc"
+    # the mass estimate of PCC and of NPC's physics seeds (the operator's); replaced by the
+    # ECU's own (CVW on the bus) while that is fresh, when mass_from_bus
+    pcc_mass_kg: float = 40000.0
+    mass_from_bus: bool = True
     model_dir: str = ""  # directory with the ONNX files; empty = shipped model
     route: str = ""  # route file (CSV s,z or s,altitude [,speed_limit]); empty = none (passive)
     route_offset_m: float = 0.0  # route distance at the gateway's start (trip distance 0)
@@ -59,13 +63,27 @@ class PlannerConfig:
     w_speed: float = 0.1  # cost weight of |mean(v) - v_target| (w2)
     # candidates within this share of the best cost count as equally good; of those the
     # one nearest the target speed point by point is driven (0 = the plain arg-min)
-    indifference: float = 0.02
+    indifference: float = 0.005
     # price of time [L/s] in the cost instead of the mean-speed term: C = w1 sum(f) +
     # time_price x duration over the look-ahead (0 = the paper's cost)
     time_price: float = 0.0
     # derive the price of time each step from the model's own flat-road fuel curve at the
     # target (gateway.plan.planner.PlanStepConfig.time_price_auto); overrides time_price
     time_price_auto: bool = False
+    # the planners' cost over the look-ahead: "paper" (w_fuel fuel + w_speed |mean v -
+    # v_t|) or "time" (fuel + a price of time from the planner's own flat-road fuel curve
+    # at the target: the oracle's cost on the look-ahead instead of the whole route)
+    cost: str = "time"
+    # add the physics seeds to the sampled candidates (gateway.plan.seeds: the profiles
+    # of the spec-sheet DP's cost members, with the mass pcc_mass_kg): the model ranks
+    # them with the rest; false = the paper's candidate family alone
+    physics_seeds: bool = True
+    # within the indifference band: "target" (the candidate nearest the target speed) or
+    # "physics" (the cheapest by the physics seeds' spec-sheet model: a second opinion)
+    band_tiebreak: str = "physics"
+    # cost "time": the price of time follows the trip's schedule (seconds behind driving
+    # at the target, over this many seconds: gateway.plan.planner.Schedule); 0 = off
+    schedule_tau_s: float = 0.0
     x: int = 20  # candidates per anchor bound: x^2 candidate futures
     v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
     # candidates go at most this far above the target [m/s]: the truck's downhill speed
@@ -129,12 +147,18 @@ class GatewayConfig:
             for sa in getattr(self.trust, section):
                 _check(0 <= sa <= 255, f"trust.{section}", "addresses 0..255", sa)
         p, lim = self.planner, self.limits
-        _check(p.planner in ("npc", "pcc"), "planner.planner", '"npc" or "pcc"', p.planner)
+        _check(p.planner in ("npc", "pcc", "pcc_rule"), "planner.planner",
+               '"npc", "pcc" or "pcc_rule"', p.planner)
         _check(lim.min_speed_mps < lim.max_speed_mps, "limits.min_speed_mps",
                "less than limits.max_speed_mps", lim.min_speed_mps)
         _check(lim.min_speed_mps <= p.target_speed_mps <= lim.max_speed_mps,
                "planner.target_speed_mps", f"{lim.min_speed_mps}..{lim.max_speed_mps} m/s",
                p.target_speed_mps)
+        _check(p.cost in ("paper", "time"), "planner.cost", '"paper" or "time"', p.cost)
+        _check(p.band_tiebreak in ("target", "physics"), "planner.band_tiebreak",
+               '"target" or "physics"', p.band_tiebreak)
+        _check(0 <= p.schedule_tau_s <= 3600, "planner.schedule_tau_s", "0..3600 s",
+               p.schedule_tau_s)
         _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)
         _check(10_000 <= p.pcc_mass_kg <= 60_000, "planner.pcc_mass_kg", "10000..60000 kg",
                p.pcc_mass_kg)

@@ -74,6 +74,11 @@ log = logging.getLogger(__name__)
 TxFrame = tuple[int, bytes]
 
 TOPIC_PRIMITIVE = "/gateway/primitive"
+# CVW arrives every few seconds at most (on request or slow broadcast); a value older than
+# this is no longer the truck's load. Outside the range it is not a laden truck's weight.
+BUS_MASS_MAX_AGE_S = 30.0
+BUS_MASS_RANGE_KG = (10_000.0, 60_000.0)
+
 TOPIC_PLAN = "/gateway/plan"
 TOPIC_PLAN_ERROR = "/gateway/plan_error"
 TOPIC_SUPERVISOR = "/gateway/supervisor"
@@ -165,6 +170,8 @@ class PlanRequest:
     history: History
     seq: int
     lookahead: LookAhead | None = None  # the road ahead (None: the planner's own route)
+    # the gross combination weight the truck's ECU reports (CVW), when fresh and plausible
+    mass_kg: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -217,11 +224,30 @@ def planner_from_config(config: GatewayConfig, predictor: Predictor,
     p, lim = config.planner, config.limits
     futures = FutureConfig(x=p.x, v_d=p.v_d, v_min=lim.min_speed_mps, v_max=lim.max_speed_mps,
                            window_mps=lim.speed_window_mps, over_mps=p.over_mps)
+    seeds = None
+    terminal_mass = 0.0
+    c_ke = 0.0
+    if p.physics_seeds:
+        from gateway.plan.pcc import PccPlanner, PccVehicleModel
+        from gateway.plan.seeds import PhysicsSeeds, SeedConfig
+
+        model = PccVehicleModel(mass_kg=float(p.pcc_mass_kg))
+        dp = PccPlanner.from_gateway_config(config, None, model).config
+        seeds = PhysicsSeeds(model, SeedConfig(dp=dp))
+        terminal_mass = model.mass_kg  # the seeds end where their DP lets them
+        c_ke = model.fuel_per_joule_l(dp.terminal_g_per_kwh)
     return Planner(predictor, tracker, config=PlanStepConfig(v_target=p.target_speed_mps,
-                                                 time_price_auto=p.time_price_auto),
+                                                 time_price_auto=p.time_price_auto,
+                                                 physics_seeds=p.physics_seeds,
+                                                 cost=p.cost,
+                                                 band_tiebreak=p.band_tiebreak,
+                                                 schedule_tau_s=p.schedule_tau_s),
                    futures=futures, optimizer=OptimizerConfig(w1=p.w_fuel, w2=p.w_speed,
                                                             time_price=p.time_price,
-                                                            indifference=p.indifference))
+                                                            indifference=p.indifference,
+                                                            terminal_mass_kg=terminal_mass,
+                                                            terminal_l_per_j=c_ke),
+                   seeds=seeds)
 
 
 def supervisor_config(config: GatewayConfig) -> SupervisorConfig:
@@ -236,7 +262,8 @@ def compute_plan(planner: Any, req: PlanRequest, clock: Callable[[], float] | No
     v_now = req.v_now if req.v_now is not None and math.isfinite(req.v_now) else None
     try:
         plan = planner.plan(req.t, req.history, v_now, s_now=req.s_now,
-                            v_target=req.v_target, lookahead=req.lookahead)
+                            v_target=req.v_target, lookahead=req.lookahead,
+                            mass_kg=req.mass_kg)
         if not plan.is_finite():
             raise PlanningError("plan has non-finite values")
         err = None
@@ -451,9 +478,22 @@ class GatewayCore:
         la = self.tracker.lookahead(s_now) if self.tracker is not None else None
         req = PlanRequest(self._plan_due, s_now, self._planning_speed(s_now),
                           self.config.planner.target_speed_mps, self._planning_history(),
-                          self._request_seq, la)
+                          self._request_seq, la, self.bus_mass_kg(self._plan_due))
         self._plan_due = None
         return req
+
+    def bus_mass_kg(self, t: float) -> float | None:
+        """The ECU's gross combination weight estimate (CVW, SPN 1760) when the
+        configuration uses it (``planner.mass_from_bus``), it is at most
+        :data:`BUS_MASS_MAX_AGE_S` old and within :data:`BUS_MASS_RANGE_KG`; else None
+        (the planners keep the configured ``planner.pcc_mass_kg``)."""
+        if not self.config.planner.mass_from_bus:
+            return None
+        v = self.state.gross_combination_weight_kg
+        if v.value is None or not math.isfinite(v.value) or t - v.t > BUS_MASS_MAX_AGE_S:
+            return None
+        lo, hi = BUS_MASS_RANGE_KG
+        return float(v.value) if lo <= v.value <= hi else None
 
     def _planning_speed(self, s_now: float) -> float | None:
         """The speed the next plan starts from: the current plan's speed at ``s_now``

@@ -80,7 +80,9 @@ class LiveView:
     non-blocking ``SOCK_SEQPACKET`` socket; a full socket drops the message and counts
     it. The gateway's own outputs (plan, status, events: a few a second) have a socket
     of their own, read first, so a flood of decoded frames the server cannot keep up
-    with never crowds them out. A channel's schema travels once, with its first message.
+    with never crowds them out. Those outputs carry their schema in every message (a
+    channel appears at whichever arrives first); decoded messages carry none (the
+    server knows their one schema).
     The child ends when :meth:`close` asks or the gateway's ends of the sockets go away."""
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
@@ -141,7 +143,9 @@ class LiveView:
     def publish(self, topic: str, schema_name: str, schema: Any, obj: Any,
                 log_time_ns: int) -> None:
         """Hand one message to the server's process (never blocks; drops and counts)."""
-        first = topic not in self._schema_sent
+        # the gateway's own outputs (a few a second) carry their schema every time, so one
+        # lost or refused first message never costs the channel; decoded frames once
+        first = topic not in self._schema_sent or topic not in (FRAME, DECODED)
         try:
             data = pickle.dumps((topic, schema_name, schema if first else None, obj,
                                  log_time_ns), protocol=pickle.HIGHEST_PROTOCOL)

@@ -28,7 +28,8 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
 class PlannerSpec:
-    """How to build the planner in the child: ``kind`` "onnx", "test-double" or "pcc"."""
+    """How to build the planner in the child: ``kind`` "onnx", "test-double", "pcc" or
+    "pcc_rule"."""
 
     config: GatewayConfig
     kind: str
@@ -43,7 +44,7 @@ def planner_spec(config: GatewayConfig, core: Any = None) -> PlannerSpec:
     from gateway.plan.predict import default_model_dir
 
     p = config.planner
-    kind = "pcc" if p.planner == "pcc" else p.predictor
+    kind = p.planner if p.planner in ("pcc", "pcc_rule") else p.predictor
     model_dir = p.model_dir or str(default_model_dir())
     tracker = getattr(core, "tracker", None)
     return PlannerSpec(config, kind, model_dir, p.predictor_threads,
@@ -55,10 +56,10 @@ def build_planner(spec: PlannerSpec) -> tuple[Any, str]:
     """The planner and its description (requests carry their look-ahead, so the route
     here only serves planners that look at more than the 3 km ahead)."""
     tracker = None if spec.route is None else RouteTracker(spec.route, spec.route_offset_m)
-    if spec.kind == "pcc":
-        from gateway.plan.pcc import build_planner as build_pcc
+    if spec.kind in ("pcc", "pcc_rule"):
+        from gateway.service.startup import pcc_planner_factory
 
-        return build_pcc(spec.config, tracker), "pcc"
+        return pcc_planner_factory(spec.kind)(spec.config, tracker), spec.kind
     if spec.kind == "test-double":
         from gateway.plan.testing import PhysicsTestDoublePredictor
 

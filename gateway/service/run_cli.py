@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--config", type=Path, default=None, help="TOML configuration file")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a configuration key (dotted, TOML value), repeatable")
-    p.add_argument("--planner", choices=("npc", "pcc"), default=None,
+    p.add_argument("--planner", choices=("npc", "pcc", "pcc_rule"), default=None,
                    help="planner (default: planner.planner of the configuration)")
     p.add_argument("--model", default=None, help="model directory (planner.model_dir)")
     p.add_argument("--route", default=None, help="route CSV s,z[,speed_limit] (planner.route)")

@@ -79,7 +79,15 @@ def load_model(config: GatewayConfig) -> Any:
     return predictor
 
 
-def pcc_planner_factory() -> Any:
+PHYSICS_PLANNERS = ("pcc", "pcc_rule")  # planner.planner values with no learned model
+
+
+def pcc_planner_factory(kind: str = "pcc") -> Any:
+    """The builder of a physics planner: the DP PCC or the rule-based (VECTO-style) one."""
+    if kind == "pcc_rule":
+        from gateway.plan import pcc_rule
+
+        return pcc_rule.build_planner
     from gateway.plan import pcc
 
     return pcc.build_planner
@@ -114,8 +122,8 @@ def build_core(config: GatewayConfig) -> tuple[Any, list[str]]:
     reasons: list[str] = []
     predictor = None
     factory = None
-    if config.planner.planner == "pcc":
-        factory = pcc_planner_factory()
+    if config.planner.planner in PHYSICS_PLANNERS:
+        factory = pcc_planner_factory(config.planner.planner)
     elif config.planner.predictor == "test-double":
         from gateway.plan.testing import PhysicsTestDoublePredictor
 

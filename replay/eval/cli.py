@@ -247,6 +247,10 @@ def _register_diagnose(sub: argparse._SubParsersAction) -> None:  # type: ignore
                    help="trip conditions' spread scale, as npc eval --world (default 1)")
     q.add_argument("--models-root", default=None,
                    help="a directory with nvformer/, lstm/, transformer/ (default: shipped)")
+    q.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help='gateway configuration override for the drives and the costs, '
+                        'repeatable (e.g. planner.cost="paper" planner.physics_seeds=false: '
+                        'the paper\'s planner)')
     q.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
     add_executor_arguments(q)
     q.add_argument("--out", type=Path, default=None,
@@ -258,11 +262,16 @@ def _register_diagnose(sub: argparse._SubParsersAction) -> None:  # type: ignore
 
 def run_diagnose_command(args: argparse.Namespace) -> int:
     from gateway.errors import ConfigError
+    from gateway.service.config import load_config
+    from gateway.service.run_cli import parse_override
     from replay.eval import diagnose as dg
 
+    overrides = tuple(parse_override(o) for o in args.overrides)
+    load_config(None, dict(overrides))  # a bad key or value fails here, before any drive
     specs = dg.default_specs(_csv(args.roads) or None, distance_m=args.distance,
                              every=args.every, approach_m=args.approach,
-                             models_root=args.models_root, world_k=args.world)
+                             models_root=args.models_root, world_k=args.world,
+                             overrides=overrides)
     try:
         where = spec_from_args(args, args.jobs)
     except ValueError as exc:

@@ -7,8 +7,9 @@ asks, at each:
 
 - **true cost** of every candidate: the plant's own driveline (``replay.eval.truth``, the
   oracle's model of the virtual truck at 50 m stages) gives its fuel; cost = w1 fuel +
-  w2 |mean v - v_t| + the fuel value of the kinetic energy missing below the target at
-  the end (candidates end at the target: zero for them), as the optimizer prices it.
+  the planner's time price x duration (``planner.cost = "time"``, the default; the
+  paper's w2 |mean v - v_t| with ``--set planner.cost="paper"``) + the fuel value of the
+  kinetic energy missing below the target at the end, as the optimizer prices it.
   Candidates that need more than full load somewhere are *infeasible* (no true cost);
 - **model regret** (per model): true cost of the model's pick minus that of the truly
   best feasible candidate, with the optimizer's indifference band (``pick``) and as the
@@ -66,6 +67,9 @@ class DiagnoseSpec:
     approach_m: float | None = None  # None: Table II's approach
     models_root: str | None = None  # nvformer/, lstm/, transformer/ (None: the shipped)
     world_k: float = 1.0  # trip conditions as Table II's (``npc eval --world``)
+    # gateway configuration overrides (dotted keys, as ``npc run --set``), e.g.
+    # planner.cost="paper" for the paper's cost
+    overrides: tuple[tuple[str, Any], ...] = ()
 
 
 @dataclass(slots=True)
@@ -119,9 +123,9 @@ class _CapturingPlanner:
 
     def plan(self, t: float, store: Any = None, v_now: float | None = None, *,
              s_now: float | None = None, v_target: float | None = None,
-             lookahead: Any = None) -> Any:
+             lookahead: Any = None, mass_kg: float | None = None) -> Any:
         step = self.inner.step(t, store, v_now, s_now=s_now, v_target=v_target,
-                               lookahead=lookahead)
+                               lookahead=lookahead, mass_kg=mass_kg)
         assert self.recorder.last is not None
         samples, latest = self.recorder.last
         s = float(step.plan.s_start)
@@ -191,15 +195,22 @@ class TrueCost:
         self.opt = opt
         self.c_ke = truth.model.fuel_per_joule_l(TERMINAL_G_PER_KWH)
 
-    def of(self, futures: np.ndarray, v_target: float) -> tuple[np.ndarray, np.ndarray]:
-        """-> (cost per candidate, feasible per candidate)."""
+    def of(self, futures: np.ndarray, v_target: float, time_price: float = 0.0
+           ) -> tuple[np.ndarray, np.ndarray]:
+        """-> (cost per candidate, feasible per candidate). With ``time_price`` > 0 the
+        planner's time cost (fuel + lambda x duration), else the paper's."""
+        from gateway.plan.optimize import durations
+
         ans = self.truth.answer(futures)
         fuel = ans.predictions[:, :, 2].sum(axis=1)
         v = futures[:, :, 0].astype(np.float64)
         short = np.maximum(v_target ** 2 - v[:, -1] ** 2, 0.0)
         term = self.c_ke * 0.5 * self.truth.model.mass_kg * short
-        cost = self.opt.w1 * (fuel + term) + self.opt.w2 * np.abs(v.mean(axis=1) - v_target)
-        return cost, ans.over_full_load == 0
+        if time_price > 0.0:
+            rest = time_price * durations(np.asarray(futures, np.float64), self.opt.ds)
+        else:
+            rest = self.opt.w2 * np.abs(v.mean(axis=1) - v_target)
+        return self.opt.w1 * (fuel + term) + rest, ans.over_full_load == 0
 
 
 def profile_futures(v0: float, v: np.ndarray, theta: np.ndarray, ds: float = DS
@@ -234,10 +245,21 @@ def model_figures(pred_cost: np.ndarray, pick: int, true_cost: np.ndarray,
 # --- one road --------------------------------------------------------------------------------
 
 
+def gateway_config(spec: DiagnoseSpec, cond: Any, v_target: float) -> Any:
+    """The gateway's configuration of the drive, as ``npc eval`` makes it: the overrides,
+    the target, and the mass the truck's ECU reports (CVW) for the physics seeds."""
+    from dataclasses import replace
+
+    from gateway.service.config import load_config, with_target
+
+    config = with_target(load_config(None, dict(spec.overrides)), v_target)
+    return replace(config, planner=replace(
+        config.planner, pcc_mass_kg=float(cond.ecu_values()["cvw_gross_mass_kg"])))
+
+
 def _drive(spec: DiagnoseSpec, params: Any, cond: Any) -> list[_State]:
     """Drive NPC (NVFormer) over the road in the trip's conditions and keep its planning
     states (``params``: the truck as the conditions made it)."""
-    from gateway.service.config import load_config, with_target
     from gateway.service.core import GatewayCore
     from replay.eval import table2
     from replay.eval.closed_loop import route_from_road, run_closed_loop
@@ -252,7 +274,7 @@ def _drive(spec: DiagnoseSpec, params: Any, cond: Any) -> list[_State]:
     rig = TruckRig(params, road, CruiseController(vt, mass_kg=params.gross_mass_kg),
                    RigConfig(ecus=cond.ecu_config(EcuConfig())), v0=vt,
                    world=cond.along(road))
-    config = with_target(load_config(None, {}), vt)
+    config = gateway_config(spec, cond, vt)
     core = GatewayCore(config, table2._predictor("npc_nvformer", None, spec.models_root),
                        route_from_road(road))
     capture = _CapturingPlanner(core.planner, spec.every)
@@ -263,12 +285,21 @@ def _drive(spec: DiagnoseSpec, params: Any, cond: Any) -> list[_State]:
 
 
 def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[str, Any],
-                   dp_config: Any) -> dict[str, Any]:
+                   dp_config: Any, lam: float = 0.0, planner: Any = None) -> dict[str, Any]:
+    """``lam``: the planner's price of time at this state (0: the paper's cost);
+    ``planner``: the drive's planner, whose band tie-break the picks follow."""
+    from dataclasses import replace
+
     from gateway.plan.pcc import plan_pcc
 
     fut = st.futures.astype(np.float64)
     theta = fut[0, :, 2]
-    c_true, feasible = cost.of(fut, st.v_target)
+    price = lam if lam > 0.0 else None
+    c_true, feasible = cost.of(fut, st.v_target, lam)
+    second = None
+    if planner is not None and planner.config.band_tiebreak == "physics" \
+            and planner.seeds is not None:
+        second = planner.physics_costs(fut, st.v0, st.v_target, price, None)
     row: dict[str, Any] = {"s": st.s, "v0": st.v0, "v_target": st.v_target,
                            "road_type": road_type(theta), "candidates": int(fut.shape[0]),
                            "feasible_share": float(feasible.mean())}
@@ -278,17 +309,21 @@ def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[
     best = float(np.min(c_true[feasible]))
     row["best_true_cost"] = best
     truth_pred = cost.truth.answer(fut).predictions
-    truth_pick = opt.optimize(0.0, fut, truth_pred, st.v_target, s_start=st.s).index
+    truth_pick = opt.optimize(0.0, fut, truth_pred, st.v_target, s_start=st.s,
+                              time_price=price, tiebreak=second).index
     row["band_regret"] = float(c_true[truth_pick]) - best if feasible[truth_pick] else math.nan
     for name, pred in predictors.items():
         p = np.asarray(pred.predict(st.samples, st.latest, fut), dtype=np.float64)
-        pc = opt.costs(fut, p, st.v_target)[0]
-        pick = opt.optimize(0.0, fut, p, st.v_target, s_start=st.s).index
+        pc = opt.costs(fut, p, st.v_target, price)[0]
+        pick = opt.optimize(0.0, fut, p, st.v_target, s_start=st.s, time_price=price,
+                            tiebreak=second).index
         for k, x in model_figures(pc, pick, c_true, feasible).items():
             row[f"{name}.{k}"] = x
     v0 = float(start_speeds(fut[:1])[0])
+    if lam > 0.0:
+        dp_config = replace(dp_config, cost="time", time_price_l_per_s=lam)
     dp = plan_pcc(cost.truth.model, dp_config, theta, v0, st.v_target)
-    c_dp, dp_ok = cost.of(profile_futures(v0, np.asarray(dp.v), theta), st.v_target)
+    c_dp, dp_ok = cost.of(profile_futures(v0, np.asarray(dp.v), theta), st.v_target, lam)
     row["family_gap"] = best - float(c_dp[0])
     row["dp_feasible"] = bool(dp_ok[0])
     # tracking: the driven pick (NVFormer's, at this state) against the next 50 m
@@ -303,21 +338,24 @@ def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[
 def run_road(spec: DiagnoseSpec) -> list[dict[str, Any]]:
     """The figures of every kept state of one road's drive (a pure function of ``spec``)."""
     from gateway.plan.pcc import PccConfig
-    from gateway.service.config import load_config
+    from gateway.service.core import planner_from_config
     from replay.eval import table2
 
     base = table2.eval_truck(spec.road_index)
     cond = table2.eval_conditions(spec.road_index, base, spec.world_k)
     params = cond.apply(base)  # the truck in its trip's conditions: the truth
     states = _drive(spec, params, cond)
-    p = load_config(None, {}).planner
-    opt = Optimizer(OptimizerConfig(w1=p.w_fuel, w2=p.w_speed, indifference=p.indifference))
+    config = gateway_config(spec, cond, float(spec.v_target))
+    p = config.planner
+    # the drive's own optimizer (band, terminal value) and price of time
+    planner = planner_from_config(config, TruthPredictor(params), None)
+    opt = planner.optimizer
     cost = TrueCost(TruthPredictor(params), opt.config)
     predictors = {m: table2._predictor(f"npc_{m}", None, spec.models_root) for m in MODELS
                   if table2.check_method(f"npc_{m}", None, spec.models_root) is None}
     # the DP searches at least the candidates' space (the sampler's +/- 3 m/s window) on a
     # finer grid, with no smoothness penalty: its plan bounds what a family could reach
-    lim = load_config(None, {}).limits
+    lim = config.limits
     win = float(lim.speed_window_mps)
     dp_config = PccConfig(w1=p.w_fuel, w2=p.w_speed, accel_penalty=0.0, under_mps=win,
                           over_mps=win, v_min=float(lim.min_speed_mps),
@@ -325,7 +363,10 @@ def run_road(spec: DiagnoseSpec) -> list[dict[str, Any]]:
                           max_dv=1.5)
     rows = []
     for st in states:
-        row = _state_figures(st, cost, opt, predictors, dp_config)
+        lam = planner.price_of_time(st.v_target) \
+            if p.cost == "time" and planner.seeds is not None else 0.0
+        row = _state_figures(st, cost, opt, predictors, dp_config, lam, planner)
+        row["time_price"] = lam
         row.update({"road": spec.road, "road_index": spec.road_index,
                     "mass_kg": params.gross_mass_kg})
         rows.append(row)
@@ -407,8 +448,8 @@ def markdown(d: Diagnosis) -> str:
 
 def default_specs(roads: Sequence[str] | None = None, *, distance_m: float = 3_000.0,
                   every: int = 4, approach_m: float | None = None,
-                  models_root: str | None = None, world_k: float = 1.0
-                  ) -> list[DiagnoseSpec]:
+                  models_root: str | None = None, world_k: float = 1.0,
+                  overrides: tuple[tuple[str, Any], ...] = ()) -> list[DiagnoseSpec]:
     """One drive per road, its target speed cycling through Table II's six."""
     from replay.eval import table2
     from replay.truck.scenarios import scenario_names
@@ -416,7 +457,8 @@ def default_specs(roads: Sequence[str] | None = None, *, distance_m: float = 3_0
     names = list(scenario_names())
     chosen = names if roads is None else list(roads)
     return [DiagnoseSpec(r, names.index(r), table2.TARGETS[names.index(r) % len(table2.TARGETS)],
-                         distance_m, every, approach_m, models_root, world_k) for r in chosen]
+                         distance_m, every, approach_m, models_root, world_k, overrides)
+            for r in chosen]
 
 
 def run_all(specs: Sequence[DiagnoseSpec], jobs: int = 2, progress: bool = True,

@@ -312,7 +312,9 @@ class OraclePlanner:
 
     def plan(self, t: float, store: object = None, v_now: float | None = None, *,
              s_now: float | None = None, v_target: float | None = None,
-             lookahead: object = None) -> Plan:
+             lookahead: object = None, mass_kg: float | None = None) -> Plan:
+        """The whole-route policy from ``v_now`` (it knows the true mass: ``mass_kg``, the
+        ECU's estimate, is not used)."""
         self.steps += 1
         if s_now is None or v_now is None or not math.isfinite(v_now):
             self.failures += 1

@@ -51,7 +51,7 @@ from replay.executors import ExecutorSpec, run_tasks
 log = logging.getLogger(__name__)
 
 METHODS: tuple[str, ...] = ("pcc", "pcc_rule", "cc", "oracle", "npc_nvformer", "npc_lstm",
-                            "npc_transformer", "npc_truth")
+                            "npc_transformer", "npc_truth", "pcc_truth")
 NPC_KINDS: dict[str, str] = {"npc_nvformer": "nvformer", "npc_lstm": "lstm",
                              "npc_transformer": "transformer"}
 TARGETS: tuple[float, ...] = (19.44, 20.28, 21.11, 21.94, 22.78, 23.61)
@@ -263,6 +263,10 @@ def _run(spec: RunSpec) -> dict[str, Any]:
     core = None
     if spec.method != "cc":
         config = with_target(load_config(None, dict(spec.overrides)), vt)
+        # the mass a gateway is told is the one the truck's ECU reports (CVW), for every
+        # planner that uses one (PCC's model, NPC's physics seeds)
+        config = replace(config, planner=replace(
+            config.planner, pcc_mass_kg=float(cond.ecu_values()["cvw_gross_mass_kg"])))
         route = route_from_road(road)
         if spec.method in ("pcc", "pcc_rule"):
             from gateway.plan import pcc, pcc_rule
@@ -290,6 +294,13 @@ def _run(spec: RunSpec) -> dict[str, Any]:
             core = GatewayCore(config, None, route,
                                planner_factory=lambda c, tr: OraclePlanner(
                                    params, sol, tr, s_offset_m=approach))
+        elif spec.method == "pcc_truth":  # the PCC DP on the plant's own driveline
+            from gateway.plan import pcc
+            from replay.eval.oracle import TrueDriveline
+
+            true_model = TrueDriveline(params)
+            core = GatewayCore(config, None, route, planner_factory=lambda c, tr: (
+                pcc.PccPlanner.from_gateway_config(c, tr, true_model)))  # type: ignore[arg-type]
         elif spec.method == "npc_truth":
             from replay.eval.truth import TruthPredictor
 
@@ -480,7 +491,8 @@ LABELS = {"pcc": "PCC", "pcc_rule": "Rule-based PCC (VECTO-style)", "cc": "CC",
           "oracle_dp": "Oracle DP bound (its own model, not driven)",
           "npc_nvformer": "NPC NVFormer", "npc_lstm": "NPC LSTM",
           "npc_transformer": "NPC Transformer",
-          "npc_truth": "NPC with the true physics (diagnostic)"}
+          "npc_truth": "NPC with the true physics (diagnostic)",
+          "pcc_truth": "PCC's 3 km DP with the true physics (diagnostic)"}
 
 
 PSEUDO_METHODS = ("oracle_dp",)  # derived figures: they never narrow the common roads

@@ -245,3 +245,58 @@ def test_continuity_band_validated():
         load_config(None, {"planner.continuity_band_mps": -1.0})
     with pytest.raises(ConfigError, match="indifference"):
         load_config(None, {"planner.indifference": 0.5})
+
+
+def test_plans_use_the_mass_the_truck_reports_on_the_bus(params, road):
+    """CVW (the engine ECU's gross combination weight) reaches every planning request and
+    the physics seeds' mass; the configured mass is the fallback."""
+    from replay.truck.ecus.nodes import EcuConfig
+
+    rig = TruckRig(params, road, CruiseController(V, mass_kg=40_000.0),
+                   RigConfig(dt_s=0.02, ecus=EcuConfig(gross_mass_estimate_kg=31_000.0)), v0=V)
+    core = make_core(road)
+    seen = _spy_requests(core)
+    run_closed_loop(rig, core, distance_m=800)
+    masses = [req.mass_kg for req, *_ in seen]
+    assert len(masses) >= 10 and masses[-1] == pytest.approx(31_000.0)
+    assert core.plan_current is not None
+    assert core.plan_current.info["mass_kg"] == pytest.approx(31_000.0)
+    # not used: the configured estimate
+    off = make_core(road, **{"planner.mass_from_bus": False, "planner.pcc_mass_kg": 36_000.0})
+    seen_off = _spy_requests(off)
+    rig2 = TruckRig(params, road, CruiseController(V, mass_kg=40_000.0),
+                    RigConfig(dt_s=0.02, ecus=EcuConfig(gross_mass_estimate_kg=31_000.0)),
+                    v0=V)
+    run_closed_loop(rig2, off, distance_m=800)
+    assert seen_off and all(req.mass_kg is None for req, *_ in seen_off)
+    assert off.plan_current is not None and off.plan_current.info["mass_kg"] == 36_000.0
+
+
+def test_a_stale_or_implausible_bus_mass_is_not_used(road):
+    from gateway.state import Value
+
+    core = make_core(road)
+    core.state.gross_combination_weight_kg = Value(30_000.0, 100.0, 0x00)
+    assert core.bus_mass_kg(100.0 + 29.0) == 30_000.0
+    assert core.bus_mass_kg(100.0 + 31.0) is None  # older than 30 s
+    for bad in (5_000.0, 75_000.0, float("nan")):
+        core.state.gross_combination_weight_kg = Value(bad, 100.0, 0x00)
+        assert core.bus_mass_kg(101.0) is None
+
+
+def test_physics_planners_plan_with_the_reported_mass():
+    import numpy as np
+
+    from gateway.plan.pcc import PccPlanner, PccVehicleModel
+    from gateway.plan.pcc_rule import RulePccPlanner
+    from gateway.plan.road import Route, RouteTracker
+
+    s = np.arange(0.0, 20_000.0, 50.0)
+    tr = RouteTracker(Route.from_arrays(s, 100.0 + 20.0 * np.sin(s / 1500.0)))
+    for cls in (PccPlanner, RulePccPlanner):
+        p = cls(PccVehicleModel(mass_kg=40_000.0), tr, v_target=22.0)
+        heavy = p.plan(0.0, None, 22.0, s_now=1000.0)
+        light = p.plan(0.0, None, 22.0, s_now=1000.0, mass_kg=20_000.0)
+        assert p.model.mass_kg == 20_000.0 and heavy.info["mass_kg"] == 40_000.0
+        assert light.info["mass_kg"] == 20_000.0
+        assert p.plan(0.0, None, 22.0, s_now=1000.0).info["mass_kg"] == 40_000.0

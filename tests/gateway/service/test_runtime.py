@@ -69,12 +69,22 @@ def test_missing_route_and_model_both_reported(tmp_path):
     assert any("no route configured" in r for r in reasons)
 
 
-def test_pcc_planner_builds_an_active_core_without_a_model(tmp_path):
+@pytest.mark.parametrize("kind", ["pcc", "pcc_rule"])
+def test_physics_planners_build_an_active_core_without_a_model(tmp_path, kind):
+    from gateway.plan.pcc import PccPlanner
+    from gateway.plan.pcc_rule import RulePccPlanner
+    from gateway.service.planner_process import build_planner, planner_spec
+
     route = tmp_path / "route.csv"
     route.write_text(write_route_csv_rows(demo_route()))
-    core, reasons = build_core(config_from_args(parse("--planner", "pcc", "--route",
-                                                      str(route))))
+    config = config_from_args(parse("--planner", kind, "--route", str(route)))
+    core, reasons = build_core(config)
     assert reasons == [] and not core.passive
+    want = PccPlanner if kind == "pcc" else RulePccPlanner
+    assert type(core.planner) is want
+    # and in the planner process, as npc run builds it there
+    planner, name = build_planner(planner_spec(config, core))
+    assert type(planner) is want and name == kind
 
 
 def test_sender_keeps_absolute_deadlines():

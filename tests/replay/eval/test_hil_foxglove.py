@@ -66,7 +66,9 @@ def test_live_views_of_npc_run_and_npc_sim(tmp_path):
             tr.stop()
         gw.stop()
     plan, status = got["gw"].get(TOPIC_PLAN), got["gw"].get(TOPIC_STATUS)
-    assert plan and status, (sorted(got["gw"]), gw.text()[-2000:])
+    said = "\n".join(line for _, line in gw.lines if "foxglove" in line.lower()
+                     or "plan" in line.lower())
+    assert plan and status, (sorted(got["gw"]), said[-3000:], gw.text()[-1500:])
     assert len(plan[0]["s"]) == len(plan[0]["v"]) > 1  # the plan: speed over distance
     assert {"t", "state"} <= set(status[0])
     eec1 = got["sim"].get("/j1939/EEC1")

@@ -124,6 +124,13 @@ def test_python_can_logger_and_player_cli(tmp_path: Path) -> None:
         line = logger.stdout.readline()  # "Connected to ..." once the bus is open
         assert b"Connected" in line, line
         logger.stdout.readline()
+        # the MCAP writer is open (the header and the DBC attachment are on disk) before
+        # anything is sent: on a loaded machine the plugin's imports take seconds, and a
+        # SIGINT that lands in them rather than in the receive loop is not this test's point
+        deadline = time.monotonic() + 60.0
+        while not (out.exists() and out.stat().st_size > 0) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert out.exists() and out.stat().st_size > 0, "can.logger never opened the file"
         sent = [
             can.Message(arbitration_id=0x18FEF100 + i, data=bytes([i % 256] * 8), timestamp=0)
             for i in range(50)
@@ -136,7 +143,7 @@ def test_python_can_logger_and_player_cli(tmp_path: Path) -> None:
         time.sleep(1.0)  # the logger reads 50 datagrams in milliseconds; generous margin
     finally:
         logger.send_signal(signal.SIGINT)
-        logger.communicate(timeout=20)
+        logger.communicate(timeout=60)
     got = list(can.LogReader(out))
     assert [(m.arbitration_id, bytes(m.data)) for m in got] == [
         (m.arbitration_id, bytes(m.data)) for m in sent

@@ -1,0 +1,110 @@
+"""Physics-seeded candidates: speed profiles a spec-sheet DP draws, for the model to rank.
+
+The paper's future sampler draws straight lines between two anchor speeds. On a 3 km
+look-ahead that cannot draw what a truck should do before a crest (hold, then let the
+speed fall over the top), into a descent (coast early, ride the grade) or after a sag;
+``npc diagnose planner`` put that family gap at 4 % of the best candidate's 3 km cost.
+Here the physics planner's DP (``gateway.plan.pcc``: spec-sheet gearbox and axle, a
+generic engine, the ECU's mass estimate) solves the look-ahead once for all its cost
+members -- the Lagrange multipliers of the mean-speed term, the quadratic tracking
+weights and a few prices of time, one vectorised backward pass -- and each member's
+rollout becomes a candidate:
+a profile that follows the road's physics for one trade of fuel against speed.
+
+Which of them the truck should drive is still the learned model's call: it predicts
+torque, engine speed and fuel for every candidate, seeds and sampled lines alike, with
+this trip's own context, and the optimizer ranks them all on the same cost. The DP's
+model only proposes shapes; where the spec sheet is wrong about the truck (mass, drag,
+engine map, wind), the model's ranking decides. Without a seed model the planner is the
+paper's (``PlanStepConfig.physics_seeds = False``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gateway.plan.dp import DrivelineModel
+from gateway.plan.pcc import MassModels, PccConfig, flat_time_price, paper_cost_members
+
+
+@dataclass(frozen=True, slots=True)
+class SeedConfig:
+    # the DP that draws the seeds (its window, grid, members and terminal value)
+    dp: PccConfig = field(default_factory=PccConfig)
+    # seeds whose speeds differ from an earlier seed's by less than this everywhere are
+    # one candidate [m/s]
+    dedupe_mps: float = 0.02
+    # members that price time instead, at these multiples of the model's flat-road price
+    # at the target (gateway.plan.pcc.flat_time_price): the oracle's kind of profile
+    time_price_factors: tuple[float, ...] = (0.7, 1.0, 1.4)
+
+
+def futures_from_speeds(v: np.ndarray, v0: float, theta: np.ndarray, ds: float
+                        ) -> np.ndarray:
+    """(n, l_f, 3) float32 candidates (v, a, theta) from speed profiles (n, l_f) that start
+    at ``v0``: ``a_u = (v_u^2 - v_{u-1}^2) / (2 ds)``, the future sampler's rule."""
+    n, l_f = v.shape
+    sq = np.empty((n, l_f + 1))
+    sq[:, 0] = v0 * v0
+    sq[:, 1:] = v * v
+    out = np.empty((n, l_f, 3), dtype=np.float32)
+    out[..., 0] = v
+    out[..., 1] = np.diff(sq, axis=1) / (2.0 * ds)
+    out[..., 2] = np.asarray(theta, dtype=np.float64)[None, :]
+    return out
+
+
+def dedupe(v: np.ndarray, tol: float) -> np.ndarray:
+    """Indices of the rows of ``v`` (n, l_f) kept: each differs from every earlier kept
+    row by more than ``tol`` somewhere (first occurrence kept, order preserved)."""
+    kept: list[int] = []
+    for i in range(v.shape[0]):
+        if all(np.max(np.abs(v[i] - v[j])) > tol for j in kept):
+            kept.append(i)
+    return np.array(kept, dtype=np.int64)
+
+
+class PhysicsSeeds:
+    """The DP's member profiles on one look-ahead, as candidates."""
+
+    def __init__(self, model: DrivelineModel, config: SeedConfig | None = None) -> None:
+        self.model = model
+        self.models = MassModels(model)
+        self.config = config or SeedConfig()
+        self._prices: dict[tuple[float, float], float] = {}
+
+    def model_at(self, mass_kg: float | None = None) -> DrivelineModel:
+        """The seed model with the truck's reported mass (the configured one if None)."""
+        return self.models.get(mass_kg)  # type: ignore[no-any-return]
+
+    def price(self, v_target: float, mass_kg: float | None = None) -> float:
+        """The flat-road price of time [L/s] at ``v_target`` in the seed model."""
+        model = self.model_at(mass_kg)
+        key = (round(v_target, 3), float(model.mass_kg))
+        if key not in self._prices:
+            self._prices[key] = flat_time_price(model, v_target, self.config.dp.ds)
+        return self._prices[key]
+
+    def futures(self, v0: float, v_target: float, theta: np.ndarray,
+                v_limit: np.ndarray | None = None, mass_kg: float | None = None
+                ) -> np.ndarray:
+        """(n_seeds, l_f, 3) float32: one candidate per distinct DP member, capped at the
+        road's speed limit (``v_limit`` (l_f,), as the sampled candidates are); the DP
+        at ``mass_kg`` (the ECU's estimate) when given."""
+        c = self.config
+        model = self.model_at(mass_kg)
+        theta = np.asarray(theta, dtype=np.float64).reshape(-1)
+        prices: tuple[float, ...] = ()
+        if c.time_price_factors:
+            lam = self.price(float(v_target), mass_kg)
+            prices = tuple(f * lam for f in c.time_price_factors)
+        _, _, ro = paper_cost_members(model, c.dp, theta, float(v0), float(v_target),
+                                      prices)
+        v = np.asarray(ro.v, dtype=np.float64)
+        if v_limit is not None:
+            v = np.minimum(v, np.asarray(v_limit, dtype=np.float64).reshape(1, -1))
+        ok = np.all(np.isfinite(v), axis=1)
+        v = v[ok][dedupe(v[ok], c.dedupe_mps)]
+        return futures_from_speeds(v, float(v0), theta, c.dp.ds)

@@ -1,0 +1,230 @@
+"""Physics-seeded candidates (gateway.plan.seeds), the time-priced DP and the optimizer's
+terminal value (gateway.plan.pcc, gateway.plan.optimize)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gateway.features import DS, L_F
+from gateway.plan.futures import FutureConfig
+from gateway.plan.optimize import Optimizer, OptimizerConfig
+from gateway.plan.pcc import PccConfig, PccVehicleModel, flat_time_price, plan_pcc
+from gateway.plan.planner import Planner, PlanStepConfig
+from gateway.plan.road import Route, RouteTracker
+from gateway.plan.seeds import PhysicsSeeds, dedupe, futures_from_speeds
+from gateway.plan.testing import PhysicsTestDoublePredictor
+from gateway.plan.types import PlanningError
+from tests.gateway.plan.test_planner import filled_store
+
+MODEL = PccVehicleModel(mass_kg=40_000.0)
+
+
+def crest(n: int = L_F) -> np.ndarray:
+    """Slopes [rad] of a 2 % climb to a crest at 1.5 km, then a 2 % descent."""
+    th = np.full(n, 0.02)
+    th[n // 2:] = -0.02
+    return th
+
+
+def test_futures_from_speeds_follow_the_samplers_acceleration_rule():
+    v = np.array([[21.0, 21.5, 22.0], [20.0, 20.0, 20.0]])
+    out = futures_from_speeds(v, 20.0, np.array([0.01, 0.0, -0.01]), 50.0)
+    assert out.shape == (2, 3, 3) and out.dtype == np.float32
+    assert out[0, 0, 1] == pytest.approx((21.0 ** 2 - 20.0 ** 2) / 100.0)
+    assert out[1, :, 1] == pytest.approx([0.0, 0.0, 0.0])
+    assert out[0, :, 2] == pytest.approx([0.01, 0.0, -0.01])
+
+
+def test_dedupe_keeps_the_first_of_near_identical_profiles():
+    v = np.array([[20.0, 21.0], [20.01, 21.0], [20.0, 21.5], [20.0, 21.51]])
+    assert dedupe(v, 0.02).tolist() == [0, 2]
+    assert dedupe(v, 0.0).tolist() == [0, 1, 2, 3]
+
+
+def test_seeds_are_distinct_physical_profiles_from_the_present_speed():
+    seeds = PhysicsSeeds(MODEL).futures(21.0, 22.0, crest())
+    n = seeds.shape[0]
+    assert 3 <= n <= 31 and seeds.shape[1:] == (L_F, 3)
+    v = seeds[:, :, 0].astype(np.float64)
+    assert np.all(np.max(np.abs(v[:, None] - v[None]), axis=-1)[~np.eye(n, dtype=bool)]
+                  > 0.02)  # no two alike
+    lo, hi = PccConfig().window(22.0)
+    assert v.min() >= lo - 0.05 and v.max() <= hi + 0.05  # inside the DP's window
+    # the first point starts from the present speed (a from v0 -> v1)
+    v_start = np.sqrt(v[:, 0] ** 2 - 2 * DS * seeds[:, 0, 1])
+    np.testing.assert_allclose(v_start, 21.0, atol=1e-3)
+    # before the crest some seeds let the speed fall (what the two-anchor lines cannot
+    # draw: hold, then drop over the top)
+    k = L_F // 2
+    assert (v[:, k] < v[:, 0] - 0.3).any()
+
+
+def test_seeds_respect_the_speed_limit():
+    lim = np.full(L_F, np.inf)
+    lim[20:40] = 20.0
+    v = PhysicsSeeds(MODEL).futures(21.0, 22.0, np.zeros(L_F), lim)[:, :, 0]
+    assert np.all(v[:, 20:40] <= 20.0 + 1e-6)
+
+
+def test_flat_time_price_is_positive_across_gear_changes():
+    prices = [flat_time_price(MODEL, vt) for vt in np.arange(17.0, 25.0, 0.25)]
+    assert all(p > 0 for p in prices)
+    assert prices == sorted(prices)  # aero drag: time costs more the faster the truck goes
+    # the local derivative across a shift would be negative: the robust one is not
+    v = np.array([19.9, 20.1])
+    tr = MODEL.transitions(v, v, np.zeros(2), DS)
+    assert tr.gear[0] != tr.gear[1] or flat_time_price(MODEL, 20.0) > 0
+
+
+def test_the_time_priced_dp_holds_the_target_on_a_flat_road_and_trades_on_a_crest():
+    cfg = PccConfig(cost="time")
+    flat = plan_pcc(MODEL, cfg, np.zeros(L_F), 22.0, 22.0)
+    assert flat.info["cost"] == "time" and flat.info["time_price"] > 0
+    assert np.abs(flat.v - 22.0).max() < 0.35
+    hill = plan_pcc(MODEL, cfg, crest(), 22.0, 22.0)
+    assert hill.v[L_F // 2 - 1] < 21.8  # lets the speed fall on the way up
+    assert hill.v[-1] > hill.v[L_F // 2] + 1.5  # and gains it back on the way down
+    assert hill.is_finite()
+    with pytest.raises(ValueError, match="cost must be"):
+        PccConfig(cost="fast")
+
+
+def test_a_fixed_time_price_overrides_the_models():
+    cheap = plan_pcc(MODEL, PccConfig(cost="time", time_price_l_per_s=0.0005), np.zeros(L_F),
+                     22.0, 22.0)
+    dear = plan_pcc(MODEL, PccConfig(cost="time", time_price_l_per_s=0.02), np.zeros(L_F),
+                    22.0, 22.0)
+    assert cheap.v.mean() < 21.5 < 23.0 < dear.v.mean() + 1.0
+    assert cheap.info["time_price"] == 0.0005
+
+
+def test_the_terminal_value_charges_kinetic_energy_left_below_the_target():
+    opt = Optimizer(OptimizerConfig(terminal_mass_kg=40_000.0, terminal_l_per_j=7e-8))
+    assert opt.terminal(np.array([22.0, 23.0, 21.0]), 22.0) == pytest.approx(
+        [0.0, 0.0, 7e-8 * 0.5 * 40_000.0 * (22.0 ** 2 - 21.0 ** 2)])
+    assert Optimizer().terminal(np.array([10.0]), 22.0) == pytest.approx([0.0])
+    fut = np.zeros((2, L_F, 3))
+    fut[0, :, 0] = 22.0
+    fut[1, :, 0] = 22.0
+    fut[1, -1, 0] = 21.0  # the same but ending 1 m/s short
+    pred = np.zeros((2, L_F, 3))
+    pred[:, :, 2] = 0.01
+    total, *_ = opt.costs(fut, pred, 22.0)
+    assert total[1] - total[0] == pytest.approx(7e-8 * 0.5 * 40_000.0 * 43.0 +
+                                                0.1 * (1.0 / L_F), rel=1e-6)
+    with pytest.raises(ValueError):
+        OptimizerConfig(terminal_mass_kg=-1.0)
+
+
+def _route() -> RouteTracker:
+    s = np.arange(0.0, 150_000.0, 50.0)
+    return RouteTracker(Route.from_arrays(s, 200.0 + 30.0 * np.sin(s / 1500.0)))
+
+
+def test_the_planner_ranks_seeds_with_the_sampled_candidates():
+    st = filled_store()
+    fut = FutureConfig(x=8)
+    seeded = Planner(PhysicsTestDoublePredictor(), _route(), futures=fut,
+                     seeds=PhysicsSeeds(MODEL))
+    step = seeded.step(0.0, st, 22.0, v_target=22.0)
+    n_seeds = step.plan.n_candidates - 64
+    assert n_seeds >= 3 and step.plan.info["n_sampled"] == 64
+    assert step.futures.futures.shape[0] == step.predictions.shape[0] == 64 + n_seeds
+    assert step.plan.info["seed"] == int(step.plan.index >= 64)
+    np.testing.assert_allclose(step.plan.v, step.futures.futures[step.plan.index, :, 0])
+    # the paper's family by configuration: the seeds are left out
+    paper = Planner(PhysicsTestDoublePredictor(), _route(), futures=fut,
+                    config=PlanStepConfig(physics_seeds=False), seeds=PhysicsSeeds(MODEL))
+    assert paper.step(0.0, st, 22.0, v_target=22.0).plan.n_candidates == 64
+
+
+def test_the_planner_prices_time_from_the_seed_model():
+    st = filled_store()
+    p = Planner(PhysicsTestDoublePredictor(), _route(), futures=FutureConfig(x=8),
+                config=PlanStepConfig(cost="time"), seeds=PhysicsSeeds(MODEL))
+    plan = p.plan(0.0, st, 22.0, v_target=22.0)
+    assert plan.info["time_price"] == pytest.approx(flat_time_price(MODEL, 22.0))
+    assert plan.cost.speed > 0  # the time part of the cost
+
+
+def test_a_failing_seed_dp_is_a_planning_error():
+    class Broken(PhysicsSeeds):
+        def futures(self, *a, **k):  # type: ignore[no-untyped-def]
+            raise PlanningError("empty PCC speed window")
+
+    p = Planner(PhysicsTestDoublePredictor(), _route(), futures=FutureConfig(x=4),
+                seeds=Broken(MODEL))
+    with pytest.raises(PlanningError, match="physics seeds: empty PCC speed window"):
+        p.plan(0.0, filled_store(), 22.0, v_target=22.0)
+    assert p.failures == 1
+
+
+def test_time_priced_members_add_the_oracles_kind_of_profile():
+    from gateway.plan.seeds import SeedConfig
+
+    th = crest()
+    paper = PhysicsSeeds(MODEL, SeedConfig(time_price_factors=())).futures(22.0, 22.0, th)
+    both = PhysicsSeeds(MODEL).futures(22.0, 22.0, th)
+    timed = plan_pcc(MODEL, PccConfig(cost="time"), th, 22.0, 22.0).v
+    assert both.shape[0] >= paper.shape[0]
+    # the time-priced DP's own plan is among the seeds
+    assert np.min(np.max(np.abs(both[:, :, 0] - timed[None]), axis=1)) < 1e-3
+
+
+def test_the_schedule_raises_the_price_of_time_when_the_trip_runs_late():
+    from gateway.plan.planner import Schedule
+
+    sch = Schedule(30.0)
+    assert sch.factor(0.0, 0.0, 20.0) == 1.0  # starts on schedule
+    assert sch.factor(10.0, 200.0, 20.0) == pytest.approx(1.0)  # 20 m/s: on time
+    assert sch.factor(20.0, 300.0, 20.0) == pytest.approx(1.0 + 5.0 / 30.0)  # 5 s late
+    assert sch.late_s == pytest.approx(5.0)
+    assert sch.factor(30.0, 620.0, 20.0) == pytest.approx(1.0 - 1.0 / 30.0)  # 1 s early
+    assert sch.factor(40.0, 620.0, 20.0) == pytest.approx(1.0 + 9.0 / 30.0)
+    assert sch.factor(200.0, 700.0, 20.0) == 1.0  # a gap in planning: a new schedule
+    assert sch.factor(210.0, 700.0, 20.0) == pytest.approx(1.0 + 10.0 / 30.0)
+    for t in (220.0, 230.0):
+        sch.factor(t, 700.0, 20.0)
+    assert sch.factor(240.0, 700.0, 20.0) == 2.0  # 40 s late standing still: clipped
+    assert sch.factor(245.0, 700.0, 22.0) == 1.0  # a new target: a new schedule
+    assert sch.factor(100.0, 700.0, 22.0) == 1.0  # time ran backwards (a new replay)
+    off = Schedule(0.0)
+    off.factor(0.0, 0.0, 20.0)
+    assert off.factor(10.0, 0.0, 20.0) == 1.0 and off.late_s == 10.0
+
+
+def test_the_planner_prices_time_by_the_schedule():
+    st = filled_store()
+    cfg = PlanStepConfig(cost="time", schedule_tau_s=30.0)
+    p = Planner(PhysicsTestDoublePredictor(), _route(), futures=FutureConfig(x=4),
+                config=cfg, seeds=PhysicsSeeds(MODEL))
+    s0 = st.s_last
+    first = p.plan(0.0, st, 22.0, s_now=s0, v_target=22.0)
+    late = p.plan(10.0, st, 22.0, s_now=s0 + 110.0, v_target=22.0)  # 5 s late
+    lam = flat_time_price(MODEL, 22.0)
+    assert first.info["time_price"] == pytest.approx(lam) and first.info["late_s"] == 0.0
+    assert late.info["late_s"] == pytest.approx(5.0)
+    assert late.info["time_price"] == pytest.approx(lam * (1 + 5.0 / 30.0))
+
+
+def test_the_physics_tiebreak_picks_inside_the_band_by_the_seed_models_cost():
+    st = filled_store()
+    cfg = PlanStepConfig(cost="time", band_tiebreak="physics")
+    opt = OptimizerConfig(indifference=0.05)  # a wide band: the tiebreak decides
+    p = Planner(PhysicsTestDoublePredictor(), _route(), futures=FutureConfig(x=6),
+                config=cfg, optimizer=opt, seeds=PhysicsSeeds(MODEL))
+    step = p.step(0.0, st, 22.0, v_target=22.0)
+    plan = step.plan
+    best = np.nanmin(plan.costs)
+    near = np.flatnonzero(plan.costs <= best * 1.05 + 1e-12)
+    second = p.physics_costs(step.futures.futures, 22.0, 22.0, plan.info["time_price"], None)
+    assert plan.index in near
+    assert second[plan.index] == pytest.approx(np.nanmin(second[near]))
+    # NaN (infeasible in the physics) never wins the tiebreak
+    o = Optimizer(OptimizerConfig(indifference=0.5))
+    fut = np.zeros((3, L_F, 3))
+    fut[:, :, 0] = 22.0
+    pred = np.full((3, L_F, 3), 0.01)
+    pick = o.optimize(0.0, fut, pred, 22.0, 0.0, tiebreak=np.array([np.nan, 2.0, 1.0])).index
+    assert pick == 2
