@@ -13,9 +13,10 @@ real PCC knows) or ``replay.eval.oracle.TrueDriveline`` (the plant's truth).
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -200,8 +201,48 @@ def _row_cost(model: DrivelineModel, v_from: float, vg: np.ndarray, theta: float
     return c, tr.dt_s
 
 
+class StageCache:
+    """Grid-to-grid stage transitions kept per slope, for DPs that solve overlapping
+    look-aheads on one fixed grid (the physics seeds: each 50 m step shares 59 of its 60
+    stages with the previous one). Keyed by the model (identity and mass), the grid, the
+    moves and the slope's exact value; the oldest entries go first past ``max_entries``.
+    ``hits`` / ``misses`` count stages."""
+
+    def __init__(self, max_entries: int = 4096) -> None:
+        self.max_entries = int(max_entries)
+        self._d: OrderedDict[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = \
+            OrderedDict()
+        self.hits = 0
+        self.misses = 0
+
+    def transitions(self, model: DrivelineModel, vg: np.ndarray, nxt: np.ndarray,
+                    theta: np.ndarray, ds: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """fuel, duration, feasible (K, nV, nD) of the moves ``i -> nxt[i, d]``."""
+        base = (id(model), float(model.mass_kg), float(ds), vg.shape[0], float(vg[0]),
+                float(vg[-1]), nxt.shape[1])
+        keys = [(*base, float(t)) for t in theta]
+        missing = sorted({i for i, k in enumerate(keys) if k not in self._d},
+                         key=lambda i: i)
+        if missing:
+            th = np.asarray([theta[i] for i in missing], dtype=np.float64)
+            tr = model.transitions(vg[None, :, None], vg[nxt][None], th[:, None, None], ds)
+            for j, i in enumerate(missing):
+                self._d[keys[i]] = (tr.fuel_l[j], np.broadcast_to(tr.dt_s, tr.fuel_l.shape)[j],
+                                    tr.feasible[j])
+        self.misses += len(missing)
+        self.hits += len(keys) - len(missing)
+        out = [self._d[k] for k in keys]
+        for k in keys:
+            self._d.move_to_end(k)
+        while len(self._d) > self.max_entries:
+            self._d.popitem(last=False)
+        return (np.stack([o[0] for o in out]), np.stack([o[1] for o in out]),
+                np.stack([o[2] for o in out]))
+
+
 def _band_cost(model: DrivelineModel, vg: np.ndarray, offsets: np.ndarray,
-               theta: np.ndarray, pb: DpProblem
+               theta: np.ndarray, pb: DpProblem, cache: StageCache | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Grid moves ``i -> i + d`` for ``d`` in ``offsets``: cost (K, nV, nD) (inf where
     infeasible or off the grid), duration (K, nV, nD), next index (nV, nD)."""
@@ -209,7 +250,11 @@ def _band_cost(model: DrivelineModel, vg: np.ndarray, offsets: np.ndarray,
     nxt = np.arange(nv)[:, None] + offsets[None, :]
     on = (nxt >= 0) & (nxt < nv)
     nxt = np.clip(nxt, 0, nv - 1)
-    tr = model.transitions(vg[None, :, None], vg[nxt][None], theta[:, None, None], pb.ds)
+    if cache is not None:
+        fuel, dt_s, ok = cache.transitions(model, vg, nxt, theta, pb.ds)
+        tr = Transitions(fuel, dt_s, fuel, fuel, fuel, ok)  # torque, rpm, gear unused here
+    else:
+        tr = model.transitions(vg[None, :, None], vg[nxt][None], theta[:, None, None], pb.ds)
     c = pb.w_fuel * tr.fuel_l + pb.penalty[nxt][None] \
         + (pb.accel_penalty * (vg[nxt] - vg[:, None]) ** 2)[None]
     c = np.where(tr.feasible & on[None], c, np.inf)
@@ -223,9 +268,11 @@ def _band_cost(model: DrivelineModel, vg: np.ndarray, offsets: np.ndarray,
     return c, np.broadcast_to(tr.dt_s, c.shape), nxt
 
 
-def solve_dp(model: DrivelineModel, pb: DpProblem, chunk: int = 64) -> DpSolution:
+def solve_dp(model: DrivelineModel, pb: DpProblem, chunk: int = 64,
+             cache: StageCache | None = None) -> DpSolution:
     """Backward pass over stages 1..N-1 on the grid (stage 0 starts from the exact
-    present speed, see :func:`rollout`). Moves are limited to ``pb.max_dv`` per stage."""
+    present speed, see :func:`rollout`). Moves are limited to ``pb.max_dv`` per stage;
+    ``cache`` keeps the stage transitions for the next look-ahead on the same grid."""
     n = pb.theta.shape[0]
     vg = pb.v_grid
     b = pb.a.shape[0]
@@ -244,7 +291,8 @@ def solve_dp(model: DrivelineModel, pb: DpProblem, chunk: int = 64) -> DpSolutio
     ri = np.arange(nv)[None, :]
     for block_end in range(n, 1, -chunk):
         block_start = max(1, block_end - chunk)
-        cost, dt, nxt = _band_cost(model, vg, offsets, pb.theta[block_start:block_end], pb)
+        cost, dt, nxt = _band_cost(model, vg, offsets, pb.theta[block_start:block_end], pb,
+                                   cache)
         lin = lin_grid[:, nxt]  # (B, nV, nD)
         for k in range(block_end - 1, block_start - 1, -1):
             kk = k - block_start
@@ -306,18 +354,22 @@ def rollout(model: DrivelineModel, sol: DpSolution, v0: float, k0: int = 0,
                    pen, term)
 
 
-def speed_grid(lo: float, hi: float, v0: float, n: int, floor: float = 5.0) -> np.ndarray:
+def speed_grid(lo: float, hi: float, v0: float, n: int, floor: float = 5.0,
+               anchor: float | None = None) -> np.ndarray:
     """About ``n`` speeds at the window's spacing, aligned so that ``v0`` is a grid point
     (holding the present speed is a move like any other: no drift from rounding the
-    start onto the grid), covering the window and, if outside it, ``v0``."""
+    start onto the grid), covering the window and, if outside it, ``v0``. With
+    ``anchor`` the grid goes through ``anchor`` instead (the same grid step after step,
+    whatever the present speed: what a :class:`StageCache` needs)."""
+    a = v0 if anchor is None else float(anchor)
     step = (hi - lo) / max(n - 1, 1)
     lo2 = max(floor, min(lo, v0))
     hi2 = max(hi, v0)
-    k_lo = math.floor((lo2 - v0) / step + 1e-9)
-    k_hi = math.ceil((hi2 - v0) / step - 1e-9)
-    if k_hi - k_lo + 1 > 2 * n:  # far outside the window: coarser, still through v0
+    k_lo = math.floor((lo2 - a) / step + 1e-9)
+    k_hi = math.ceil((hi2 - a) / step - 1e-9)
+    if k_hi - k_lo + 1 > 2 * n:  # far outside the window: coarser, still through a
         step = (hi2 - lo2) / (2 * n - 1)
-        k_lo = math.floor((lo2 - v0) / step + 1e-9)
-        k_hi = math.ceil((hi2 - v0) / step - 1e-9)
-    g = v0 + step * np.arange(k_lo, k_hi + 1, dtype=np.float64)
+        k_lo = math.floor((lo2 - a) / step + 1e-9)
+        k_hi = math.ceil((hi2 - a) / step - 1e-9)
+    g = a + step * np.arange(k_lo, k_hi + 1, dtype=np.float64)
     return g[g >= floor - 1e-9] if (g >= floor - 1e-9).sum() >= 2 else g

@@ -50,6 +50,7 @@ from gateway.plan.dp import (
     DrivelineModel,
     Rollout,
     ShiftRule,
+    StageCache,
     Transitions,
     geared_transitions,
     relevant_gears,
@@ -385,15 +386,19 @@ def flat_time_price(model: DrivelineModel, v_target: float, ds: float = DS,
 
 
 def paper_cost_members(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float,
-                       v_target: float, time_prices: tuple[float, ...] = ()
+                       v_target: float, time_prices: tuple[float, ...] = (),
+                       cache: StageCache | None = None
                        ) -> tuple[np.ndarray, np.ndarray, Rollout]:
     """The paper-cost DP's members, solved in one pass and rolled out from ``v0``: the
     Lagrange multipliers (n_multipliers,), the quadratic tracking weight of every member
     (B,) and the rollouts (B members, l_f stages). Each member is a physically sensible
     3 km speed profile for a different trade of fuel against speed. ``time_prices``
-    [L/s] add members after those that price time instead (``fuel + lambda dt``)."""
+    [L/s] add members after those that price time instead (``fuel + lambda dt``).
+    With ``cache`` the grid goes through the target instead of the present speed (the
+    same grid every step) and the stage transitions are kept for the next look-ahead."""
     lo, hi = cfg.window(v_target)
-    vg = speed_grid(lo, hi, v0, cfg.n_speeds)
+    vg = speed_grid(lo, hi, v0, cfg.n_speeds,
+                    anchor=None if cache is None else float(v_target))
     pen = cfg.under_penalty_per_mps * np.maximum(lo - vg, 0.0) \
         + cfg.under_penalty_per_mps * np.maximum(vg - hi, 0.0)
     n = theta.shape[0]
@@ -417,7 +422,7 @@ def paper_cost_members(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray,
                    lam=lam, terminal=terminal, penalty=pen, w_fuel=cfg.w1,
                    ds=cfg.ds, max_dv=cfg.max_dv, accel_penalty=cfg.accel_penalty, q=q,
                    v_ref=float(v_target))
-    return mus, q, rollout(model, solve_dp(model, pb), v0)
+    return mus, q, rollout(model, solve_dp(model, pb, cache=cache), v0)
 
 
 def plan_pcc(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float,

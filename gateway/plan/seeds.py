@@ -21,11 +21,11 @@ paper's (``PlanStepConfig.physics_seeds = False``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from gateway.plan.dp import DrivelineModel
+from gateway.plan.dp import DrivelineModel, StageCache
 from gateway.plan.pcc import MassModels, PccConfig, flat_time_price, paper_cost_members
 
 
@@ -39,6 +39,13 @@ class SeedConfig:
     # members that price time instead, at these multiples of the model's flat-road price
     # at the target (gateway.plan.pcc.flat_time_price): the oracle's kind of profile
     time_price_factors: tuple[float, ...] = (0.7, 1.0, 1.4)
+    # solve on one grid through the target, step after step, and keep the stage
+    # transitions (dp.StageCache): a 50 m step then computes one new stage, not 60
+    cache_stages: bool = True
+    # Lagrange multipliers of the seed DP (None: the DP configuration's own): 12 draw
+    # nearly every distinct profile 24 do (18 against 22 after removing near
+    # duplicates) in half the backward pass
+    n_multipliers: int | None = 12
 
 
 def futures_from_speeds(v: np.ndarray, v0: float, theta: np.ndarray, ds: float
@@ -59,9 +66,12 @@ def futures_from_speeds(v: np.ndarray, v0: float, theta: np.ndarray, ds: float
 def dedupe(v: np.ndarray, tol: float) -> np.ndarray:
     """Indices of the rows of ``v`` (n, l_f) kept: each differs from every earlier kept
     row by more than ``tol`` somewhere (first occurrence kept, order preserved)."""
+    if v.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    dist = np.max(np.abs(v[:, None, :] - v[None, :, :]), axis=-1)  # (n, n)
     kept: list[int] = []
     for i in range(v.shape[0]):
-        if all(np.max(np.abs(v[i] - v[j])) > tol for j in kept):
+        if not kept or bool(np.all(dist[i, kept] > tol)):
             kept.append(i)
     return np.array(kept, dtype=np.int64)
 
@@ -73,7 +83,11 @@ class PhysicsSeeds:
         self.model = model
         self.models = MassModels(model)
         self.config = config or SeedConfig()
+        c = self.config
+        self.dp = c.dp if c.n_multipliers is None else replace(c.dp,
+                                                               n_multipliers=c.n_multipliers)
         self._prices: dict[tuple[float, float], float] = {}
+        self.cache = StageCache() if self.config.cache_stages else None
 
     def model_at(self, mass_kg: float | None = None) -> DrivelineModel:
         """The seed model with the truck's reported mass (the configured one if None)."""
@@ -84,7 +98,7 @@ class PhysicsSeeds:
         model = self.model_at(mass_kg)
         key = (round(v_target, 3), float(model.mass_kg))
         if key not in self._prices:
-            self._prices[key] = flat_time_price(model, v_target, self.config.dp.ds)
+            self._prices[key] = flat_time_price(model, v_target, self.dp.ds)
         return self._prices[key]
 
     def futures(self, v0: float, v_target: float, theta: np.ndarray,
@@ -100,11 +114,11 @@ class PhysicsSeeds:
         if c.time_price_factors:
             lam = self.price(float(v_target), mass_kg)
             prices = tuple(f * lam for f in c.time_price_factors)
-        _, _, ro = paper_cost_members(model, c.dp, theta, float(v0), float(v_target),
-                                      prices)
+        _, _, ro = paper_cost_members(model, self.dp, theta, float(v0), float(v_target),
+                                      prices, self.cache)
         v = np.asarray(ro.v, dtype=np.float64)
         if v_limit is not None:
             v = np.minimum(v, np.asarray(v_limit, dtype=np.float64).reshape(1, -1))
         ok = np.all(np.isfinite(v), axis=1)
         v = v[ok][dedupe(v[ok], c.dedupe_mps)]
-        return futures_from_speeds(v, float(v0), theta, c.dp.ds)
+        return futures_from_speeds(v, float(v0), theta, self.dp.ds)

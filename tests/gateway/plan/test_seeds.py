@@ -228,3 +228,48 @@ def test_the_physics_tiebreak_picks_inside_the_band_by_the_seed_models_cost():
     pred = np.full((3, L_F, 3), 0.01)
     pick = o.optimize(0.0, fut, pred, 22.0, 0.0, tiebreak=np.array([np.nan, 2.0, 1.0])).index
     assert pick == 2
+
+
+def test_the_stage_cache_gives_the_same_dp_as_computing_every_stage():
+    from gateway.plan.dp import StageCache
+    from gateway.plan.pcc import paper_cost_members
+
+    cfg = PccConfig()
+    route = 0.02 * np.sin(np.arange(200) / 8.0)
+    cache = StageCache()
+    for k in range(5):  # overlapping look-ahead windows, 50 m apart
+        th = route[k:k + L_F]
+        v0 = 22.0 + 0.1 * k
+        _, _, cached = paper_cost_members(MODEL, cfg, th, v0, 22.0, (0.004,), cache)
+        plain_cache = StageCache()  # the same grid, nothing kept from before
+        _, _, fresh = paper_cost_members(MODEL, cfg, th, v0, 22.0, (0.004,), plain_cache)
+        np.testing.assert_array_equal(cached.v, fresh.v)
+        np.testing.assert_array_equal(cached.fuel_l, fresh.fuel_l)
+    # after the first window each step computes only the new stage at the horizon's end
+    assert cache.misses == (L_F - 1) + 4 and cache.hits == 4 * (L_F - 2)
+
+
+def test_the_stage_cache_is_bounded_and_keyed_by_the_model():
+    from gateway.plan.dp import StageCache
+    from gateway.plan.pcc import paper_cost_members
+
+    cache = StageCache(max_entries=70)
+    th = 0.01 * np.sin(np.arange(L_F) / 5.0)
+    paper_cost_members(MODEL, PccConfig(), th, 22.0, 22.0, (), cache)
+    light = MODEL.with_mass(20_000.0)
+    _, _, a = paper_cost_members(light, PccConfig(), th, 22.0, 22.0, (), cache)
+    _, _, b = paper_cost_members(light, PccConfig(), th, 22.0, 22.0, (), StageCache())
+    np.testing.assert_array_equal(a.v, b.v)  # another mass: its own entries
+    assert len(cache._d) <= 70
+
+
+def test_seeds_with_and_without_the_cache_agree_on_the_first_step():
+    from gateway.plan.seeds import SeedConfig
+
+    th = crest()
+    cached = PhysicsSeeds(MODEL).futures(22.0, 22.0, th)  # grid through the target
+    again = PhysicsSeeds(MODEL).futures(22.0, 22.0, th)
+    np.testing.assert_array_equal(cached, again)
+    plain = PhysicsSeeds(MODEL, SeedConfig(cache_stages=False)).futures(22.0, 22.0, th)
+    # v0 = v_target: the two grids coincide
+    np.testing.assert_allclose(cached, plain, atol=1e-5)
