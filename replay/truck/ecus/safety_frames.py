@@ -22,6 +22,7 @@ No noise is drawn here (the other messages' noise stream stays as it was).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -109,8 +110,9 @@ class SafetyFrames:
         return self.ebc1.pack((0, 1 if st.brake > 0.0 else 0, 100.0 * st.brake, 0.0, 1))
 
     def _etc1(self, st: PlantState) -> bytes:
-        ratio = st.gear_ratio if st.gear else 0.0
-        out_rpm = st.engine_rpm / ratio if ratio > 0 else 0.0
+        # the output shaft turns with the wheels (through the axle), in gear or shifting
+        out_rpm = max(st.v, 0.0) / self.params.wheel_radius_m \
+            * self.params.gearbox.axle_ratio * 30.0 / math.pi
         return self.etc1.pack((1 if st.gear and st.clutch_engaged else 0,
                                1 if st.shifting else 0, out_rpm, st.engine_rpm))
 
