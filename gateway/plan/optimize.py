@@ -46,8 +46,10 @@ class OptimizerConfig:
     def __post_init__(self) -> None:
         if not (self.w1 >= 0 and self.w2 >= 0 and self.time_price >= 0
                 and self.terminal_mass_kg >= 0 and self.terminal_l_per_j >= 0):
-            raise ValueError(f"optimizer weights must be >= 0, got {self.w1}, {self.w2}, "
-                             f"{self.time_price}")
+            raise ValueError(f"optimizer weights must be >= 0, got w1 {self.w1}, w2 "
+                             f"{self.w2}, time_price {self.time_price}, terminal_mass_kg "
+                             f"{self.terminal_mass_kg}, terminal_l_per_j "
+                             f"{self.terminal_l_per_j}")
         if not 0.0 <= self.indifference < 1.0:
             raise ValueError(f"optimizer indifference must be in [0, 1), got "
                              f"{self.indifference}")

@@ -385,6 +385,23 @@ def flat_time_price(model: DrivelineModel, v_target: float, ds: float = DS,
     return lam
 
 
+def _grid(model: DrivelineModel, cfg: PccConfig, v0: float, v_target: float,
+          anchor: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The DPs' speed grid (through ``v0``, or ``anchor``), its per-stage penalty outside
+    the window and the terminal cost per grid speed: the kinetic energy missing below the
+    target, valued at ``terminal_g_per_kwh`` (no credit for ending faster: that would
+    buy speed at the end of every receding horizon)."""
+    lo, hi = cfg.window(v_target)
+    vg = speed_grid(lo, hi, v0, cfg.n_speeds, anchor=anchor)
+    pen = cfg.under_penalty_per_mps * np.maximum(lo - vg, 0.0) \
+        + cfg.under_penalty_per_mps * np.maximum(vg - hi, 0.0)
+    term = np.zeros(vg.shape[0])
+    if cfg.terminal_kinetic:
+        c_ke = model.fuel_per_joule_l(cfg.terminal_g_per_kwh)
+        term = cfg.w1 * c_ke * 0.5 * model.mass_kg * np.maximum(v_target ** 2 - vg ** 2, 0.0)
+    return vg, pen, term
+
+
 def paper_cost_members(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float,
                        v_target: float, time_prices: tuple[float, ...] = (),
                        cache: StageCache | None = None
@@ -396,11 +413,8 @@ def paper_cost_members(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray,
     [L/s] add members after those that price time instead (``fuel + lambda dt``).
     With ``cache`` the grid goes through the target instead of the present speed (the
     same grid every step) and the stage transitions are kept for the next look-ahead."""
-    lo, hi = cfg.window(v_target)
-    vg = speed_grid(lo, hi, v0, cfg.n_speeds,
-                    anchor=None if cache is None else float(v_target))
-    pen = cfg.under_penalty_per_mps * np.maximum(lo - vg, 0.0) \
-        + cfg.under_penalty_per_mps * np.maximum(vg - hi, 0.0)
+    vg, pen, term = _grid(model, cfg, v0, v_target,
+                          anchor=None if cache is None else float(v_target))
     n = theta.shape[0]
     mus = multipliers(cfg.n_multipliers)
     kap = np.asarray(cfg.tracking_weights, dtype=np.float64)
@@ -411,13 +425,7 @@ def paper_cost_members(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray,
     a = np.concatenate([-cfg.w2 * mus / n, np.zeros(kap.size + lams.size)])
     q = np.concatenate([np.zeros(mus.size), kap, np.zeros(lams.size)])
     lam = np.concatenate([np.zeros(mus.size + kap.size), lams])
-    terminal = np.zeros((a.shape[0], vg.shape[0]))
-    if cfg.terminal_kinetic:
-        c_ke = model.fuel_per_joule_l(cfg.terminal_g_per_kwh)
-        # the kinetic energy missing below the target at the horizon's end (no credit for
-        # ending faster: that would buy speed at the end of every receding horizon)
-        short = np.maximum(v_target ** 2 - vg ** 2, 0.0)
-        terminal += cfg.w1 * c_ke * 0.5 * model.mass_kg * short[None, :]
+    terminal = np.broadcast_to(term, (a.shape[0], vg.shape[0]))
     pb = DpProblem(theta=np.asarray(theta, np.float64), v_grid=vg, a=a,
                    lam=lam, terminal=terminal, penalty=pen, w_fuel=cfg.w1,
                    ds=cfg.ds, max_dv=cfg.max_dv, accel_penalty=cfg.accel_penalty, q=q,
@@ -476,19 +484,10 @@ def plan_time_priced(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v
     lo, hi = cfg.window(v_target)
     lam = (flat_time_price(model, v_target, cfg.ds) if cfg.time_price_l_per_s is None
            else float(cfg.time_price_l_per_s))
-    vg = speed_grid(lo, hi, v0, cfg.n_speeds)
-    pen = cfg.under_penalty_per_mps * (np.maximum(lo - vg, 0.0) + np.maximum(vg - hi, 0.0))
+    vg, pen, term = _grid(model, cfg, v0, v_target)
     n = theta.shape[0]
-    terminal = np.zeros((1, vg.shape[0]))
-    if cfg.terminal_kinetic:
-        c_ke = model.fuel_per_joule_l(cfg.terminal_g_per_kwh)
-        # short of the target only, as the paper-cost DP: a credit for ending faster buys
-        # speed at the end of every receding horizon (the plan on a flat road would climb
-        # to the window's top in its last kilometre)
-        short = np.maximum(v_target ** 2 - vg ** 2, 0.0)
-        terminal += cfg.w1 * c_ke * 0.5 * model.mass_kg * short[None, :]
     pb = DpProblem(theta=np.asarray(theta, np.float64), v_grid=vg, a=np.zeros(1),
-                   lam=np.array([lam]), terminal=terminal, penalty=pen, w_fuel=cfg.w1,
+                   lam=np.array([lam]), terminal=term[None, :], penalty=pen, w_fuel=cfg.w1,
                    ds=cfg.ds, max_dv=cfg.max_dv, accel_penalty=cfg.accel_penalty)
     ro = rollout(model, solve_dp(model, pb), v0)
     fuel = float(ro.fuel_l[0].sum())
