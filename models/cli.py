@@ -26,6 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stride", type=int, default=None, help="window stride (default: as trained)")
     p.add_argument("--ablate-context", action="store_true",
                    help="also NVFormer with its context zeroed (what the Sample Former adds)")
+    p.add_argument("--by-condition", action="store_true",
+                   help="also the MAEs per load, temperature, wind and driver band (a "
+                        "fleet's test split and held-out truck; needs its manifest.json)")
     p.set_defaults(func=_evaluate)
 
     p = sub.add_parser("export", help="export a checkpoint to ONNX (context/step graphs)")

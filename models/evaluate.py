@@ -19,6 +19,9 @@ NVFormer with its Sample Former output zeroed, i.e. what the context is worth. A
 NVFormer trained with the auxiliary mass loss (``mass_aux``) also gets a line with the
 RMSE and mean error of its context's gross-mass estimate (windows of trips with a known
 mass), and the RMSE on its own training trips (how far the context names those trips).
+``--by-condition`` (a fleet's data): the MAEs per load, temperature, wind and driver band
+over the test split and the held-out truck (``models.conditions``; the mean over several
+``--models``), in the JSON as ``"by_condition"``.
 """
 
 from __future__ import annotations
@@ -139,18 +142,7 @@ def evaluate(models_dir: Path, data: Path, stride: int | None = None,
         if not path.is_file():
             raise ModelError(f"no {kind} checkpoint at {path}")
         ckpt = load_checkpoint(path)
-        dcfg = _dataset_config(ckpt)
-        if stride is not None:
-            dcfg = DatasetConfig(**{**dcfg.__dict__, "stride": stride})
-        key = json.dumps(dcfg.__dict__, sort_keys=True, default=list)
-        if key not in cache:
-            cache[key] = load_windows(data, dcfg)
-        ws = cache[key]
-        want = ckpt.data_summary.get("digest")
-        if stride is None and want is not None and want != ws.digest():
-            raise ModelError(
-                f"{path}: trained on data set {want}, --data gives {ws.digest()} (other data)"
-            )
+        ws = _window_set(ckpt, path, data, stride, cache)
         model = ckpt.build().eval()  # once per checkpoint, for every split and figure
         fit = (context_mass_rmse(ckpt, ws, ws.indices("train"), model=model)
                if kind == "nvformer" else None)  # the mass on the trips it learnt from
@@ -166,6 +158,49 @@ def evaluate(models_dir: Path, data: Path, stride: int | None = None,
                 if mass is not None and fit is not None:
                     results[split][MASS_ROW] = {**mass, "train_rmse_t": fit["rmse_t"]}
     return results
+
+
+def _window_set(ckpt: Checkpoint, path: Path, data: Path, stride: int | None,
+                cache: dict[str, WindowSet]) -> WindowSet:
+    """The checkpoint's window set rebuilt from ``data`` (``cache``d by config); refused
+    when its digest is not the one the checkpoint was trained on (unless ``stride``)."""
+    dcfg = _dataset_config(ckpt)
+    if stride is not None:
+        dcfg = DatasetConfig(**{**dcfg.__dict__, "stride": stride})
+    key = json.dumps(dcfg.__dict__, sort_keys=True, default=list)
+    if key not in cache:
+        cache[key] = load_windows(data, dcfg)
+    ws = cache[key]
+    want = ckpt.data_summary.get("digest")
+    if stride is None and want is not None and want != ws.digest():
+        raise ModelError(f"{path}: trained on data set {want}, --data gives {ws.digest()} "
+                         "(other data)")
+    return ws
+
+
+def evaluate_by_condition(models_dir: Path, data: Path, stride: int | None = None,
+                          cache: dict[str, WindowSet] | None = None) -> dict[str, Any]:
+    """Table I's MAEs per trip condition band (``models.conditions``) over the windows
+    of the test split and the held-out truck."""
+    from models.conditions import split_by_condition, trip_conditions, trip_labels
+
+    conditions = trip_conditions(data)
+    cache = {} if cache is None else cache
+    table: dict[str, Any] = {}
+    for kind in MODEL_KINDS:
+        path = models_dir / kind / "model.pt"
+        if not path.is_file():
+            raise ModelError(f"no {kind} checkpoint at {path}")
+        ckpt = load_checkpoint(path)
+        ws = _window_set(ckpt, path, data, stride, cache)
+        idx = np.concatenate([ws.indices("test"), ws.indices("holdout")])
+        pred, truth = predict_windows(ckpt, ws, idx)
+        part = split_by_condition({kind: pred}, truth, ws.trip_index[idx],
+                                  trip_labels(ws.trips, conditions))
+        for band, rows in part.items():
+            for lab, row in rows.items():
+                table.setdefault(band, {}).setdefault(lab, {}).update(row)
+    return table
 
 
 def aggregate(runs: list[Results], how: str) -> Results:
@@ -236,7 +271,14 @@ def run(args: argparse.Namespace) -> int:
         results = aggregate(runs, "mean")
         print(format_table(results, f"mean of {len(runs)} runs"))
         print(format_table(aggregate(runs, "median"), f"median of {len(runs)} runs"))
+    out: dict[str, Any] = {k: results["test"][k] for k in MODEL_KINDS if k in results["test"]}
+    if getattr(args, "by_condition", False):
+        from models.conditions import format_by_condition, mean_over_runs
+
+        tables = [evaluate_by_condition(d, args.data, args.stride, cache) for d in dirs]
+        title = "" if len(tables) == 1 else f"mean of {len(tables)} runs"
+        out["by_condition"] = mean_over_runs(tables)
+        print(format_by_condition(out["by_condition"], title))
     if args.json:
-        out: dict[str, Any] = {k: results["test"][k] for k in MODEL_KINDS if k in results["test"]}
         print(json.dumps(out))
     return 0

@@ -413,14 +413,37 @@ class MethodSummary:
     failed_runs: int = 0
     engaged_share: float | None = None
     missing: str | None = None
-    per_road: dict[str, dict[str, float]] = field(default_factory=dict)
+    per_road: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # roads read off the reading speed ({road: speed}) and roads left out of the averages
+    # because no speed was reached by every method (``read_speeds``)
+    read_off: dict[str, float] = field(default_factory=dict)
+    unread_roads: list[str] = field(default_factory=list)
+
+
+def read_speeds(per: dict[str, dict[str, list[dict[str, Any]]]], methods: Sequence[str],
+                v_read: float = V_READ) -> dict[str, float | None]:
+    """Per road the mean speed its fuel is read at: ``v_read`` where every method's runs
+    reached speeds on both sides of it, else the speed nearest ``v_read`` that every
+    method's runs bracket (a road whose targets cannot be held, e.g. a long climb that
+    no truck crests at the target, is read where the trucks actually drove, not at a
+    fitted parabola's extrapolation); None where no speed is bracketed by every method
+    (the road is then left out of the averages and named)."""
+    roads = sorted({road for m in methods for road in per.get(m, {})})
+    out: dict[str, float | None] = {}
+    for road in roads:
+        spans = [(min(v), max(v)) for m in methods if road in per.get(m, {})
+                 for v in [[float(r["mean_speed_mps"]) for r in per[m][road]]]]
+        lo, hi = max(a for a, _ in spans), min(b for _, b in spans)
+        out[road] = None if lo > hi + 1e-9 else float(min(max(v_read, lo), hi))
+    return out
 
 
 def aggregate(rows: Iterable[dict[str, Any]], methods: Sequence[str] = METHODS,
               v_read: float = V_READ, degree: int = 1,
               missing: dict[str, str] | None = None) -> dict[str, MethodSummary]:
-    """Per method: fitted fuel per road, then averages over the roads that every
-    available method completed (so that the averages compare like with like)."""
+    """Per method: fitted fuel per road read at the road's speed (:func:`read_speeds`),
+    then averages over the roads that every available method completed and that have
+    a speed every method reached (so that the averages compare like with like)."""
     missing = dict(missing or {})
     rows = list(rows)
     out: dict[str, MethodSummary] = {m: MethodSummary(missing=missing.get(m)) for m in methods}
@@ -433,6 +456,8 @@ def aggregate(rows: Iterable[dict[str, Any]], methods: Sequence[str] = METHODS,
             out[m].failed_runs += 1
             continue
         per[m].setdefault(r["road"], []).append(r)
+    reading = read_speeds(per, [m for m in methods if m not in PSEUDO_METHODS
+                                and out[m].missing is None], v_read)
     for m in methods:
         s = out[m]
         for road, rs in per[m].items():
@@ -440,18 +465,24 @@ def aggregate(rows: Iterable[dict[str, Any]], methods: Sequence[str] = METHODS,
             f = [float(r["fuel_l_per_100km"]) for r in rs]
             diff = [abs(float(r["mean_speed_mps"]) - float(r["v_target"])) for r in rs]
             bias = [float(r["mean_speed_mps"]) - float(r["v_target"]) for r in rs]
-            s.per_road[road] = {"fuel": fit_at(v, f, v_read, degree),
+            at = reading.get(road, v_read)
+            s.per_road[road] = {"fuel": fit_at(v, f, v_read if at is None else at, degree),
+                                "read_at_mps": at,
                                 "speed_diff": float(np.mean(diff)),
                                 "speed_bias": float(np.mean(bias)), "runs": len(rs),
                                 "engaged": float(np.mean([float(r.get("engaged_share") or 0.0)
                                                           for r in rs]))}
             s.runs += len(rs)
+        s.unread_roads = sorted(r for r in s.per_road if reading.get(r, v_read) is None)
+        s.read_off = {r: float(at) for r in s.per_road
+                      if (at := reading.get(r, v_read)) is not None and abs(at - v_read) > 1e-9}
     available = [m for m in methods if out[m].missing is None and out[m].per_road]
     for m in methods:
         if out[m].missing is None and not out[m].per_road:
             out[m].missing = "no completed runs"
     real = [m for m in available if m not in PSEUDO_METHODS]
     common = sorted(set.intersection(*(set(out[m].per_road) for m in real))) if real else []
+    common = [r for r in common if reading.get(r, v_read) is not None]
     for m in available:
         s = out[m]
         lacking = [r for r in common if r not in s.per_road]
@@ -533,7 +564,23 @@ def markdown_table(summary: dict[str, MethodSummary], title: str = "") -> str:
             f"{_n(s.cost)} | {_n(s.saving_vs_pcc_pct)} | {_n(s.saving_vs_cc_pct)} | "
             f"{_n(s.gap_to_oracle_pct)} | {_n(s.engaged_share, '{:.0%}')} | {s.roads} | "
             f"{s.runs}{f' ({s.failed_runs} failed)' if s.failed_runs else ''} |")
+    lines += reading_notes(summary)
     return "\n".join(lines) + "\n"
+
+
+def reading_notes(summary: dict[str, MethodSummary]) -> list[str]:
+    """The table's footnotes: roads read off the reading speed, roads left out."""
+    ref = next((s for s in summary.values() if s.missing is None and s.per_road), None)
+    if ref is None:
+        return []
+    notes = []
+    if ref.read_off:
+        at = ", ".join(f"{r} at {v:.2f} m/s" for r, v in sorted(ref.read_off.items()))
+        notes.append(f"Read where every method drove (the targets were not held): {at}.")
+    if ref.unread_roads:
+        notes.append("Left out of the averages (no mean speed that every method reached): "
+                     + ", ".join(ref.unread_roads) + ".")
+    return ["", *notes] if notes else []
 
 
 def json_methods(summary: dict[str, MethodSummary]) -> dict[str, Any]:
@@ -547,7 +594,8 @@ def json_methods(summary: dict[str, MethodSummary]) -> dict[str, Any]:
             d.update({"saving_vs_pcc_pct": s.saving_vs_pcc_pct,
                       "saving_vs_cc_pct": s.saving_vs_cc_pct,
                       "gap_to_oracle_pct": s.gap_to_oracle_pct, "roads": s.roads,
-                      "runs": s.runs, "failed_runs": s.failed_runs})
+                      "runs": s.runs, "failed_runs": s.failed_runs,
+                      "read_off": s.read_off, "unread_roads": s.unread_roads})
         out[m] = d
     return out
 

@@ -187,8 +187,14 @@ class Driver(Controller):
         *,
         slope_ahead: Callable[[float], float] | None = None,
         speed_limit_at: Callable[[float], float | None] | None = None,
+        set_speed_plan: Callable[[float, float, float], float] | None = None,
     ) -> None:
         self.params = params
+        # ``(s, v, v_set) -> set speed``: a look-ahead cruise (``replay.truck.pcc_driver``)
+        # re-planning every 50 m; the traffic slow-downs and pedal events still apply
+        self.set_speed_plan = set_speed_plan
+        self._plan_s = -1.0
+        self._plan_v = 0.0
         self.profile = profile
         self.rng = random.Random(seed)
         self.slope_ahead = slope_ahead
@@ -268,6 +274,11 @@ class Driver(Controller):
             lim = self.speed_limit_at(s)
             if lim is not None and lim > 0.0:
                 set_v = min(set_v, lim)
+        if self.set_speed_plan is not None:
+            if s >= self._plan_s:
+                self._plan_s = s + 50.0
+                self._plan_v = self.set_speed_plan(s, v, set_v)
+            set_v = self._plan_v
         slow = t < self._slow_until_t
         if slow:
             set_v = min(set_v, self._slow_v)

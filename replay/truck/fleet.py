@@ -220,8 +220,8 @@ def tiny_fleet(seed: int = 0) -> FleetSpec:
 
 
 # who drives a world-fleet trip and how often (a real fleet's mix)
-STYLES: dict[str, float] = {"cc": 0.30, "eco": 0.20, "normal": 0.30, "hurried": 0.10,
-                            "predictive": 0.10}
+STYLES: dict[str, float] = {"cc": 0.25, "eco": 0.20, "normal": 0.25, "hurried": 0.10,
+                            "predictive": 0.10, "pcc": 0.10}
 WORLD_TRUCKS = 40
 WORLD_TRIPS = 160
 WORLD_LEG_KM = (110.0, 150.0)
@@ -234,26 +234,32 @@ def world_fleet(seed: int = 0, world_k: float = 1.0, trips: int = WORLD_TRIPS,
     its own tyres, engine, ECU, usual trailer: ``replay.truck.world``), every trip its
     own load (the long-haul payload mix, 15-49 t), weather, wind, road state and driver,
     driven by the controller mix :data:`STYLES` (cruise control; eco, normal and hurried
-    drivers; a predictive driver that coasts into descents and lets the speed sag before
-    crests like a look-ahead cruise)."""
+    drivers; a predictive driver that coasts into every descent it sees; trucks whose
+    cruise is the gateway's PCC, ``replay.truck.pcc_driver``)."""
+    from replay.truck.params import TruckParams
     from replay.truck.world import draw_gross_mass
 
     base = paper_fleet(seed)
+    truck_seeds = tuple(seed * 1_000 + 1_000 + i for i in range(WORLD_TRUCKS))
+    vary_pct = 3.0
+    # every truck's own empty mass (its tractor is varied): a load is payload on top of it
+    empty = [TruckParams.default().vary(ts, vary_pct).empty_mass_kg for ts in truck_seeds]
     rng = random.Random(f"world-fleet:{seed}")
     styles, weights = tuple(STYLES), tuple(STYLES.values())
     out = []
     for k in range(trips):
         route = base.routes[k % len(base.routes)]
         dist = rng.uniform(*leg_km) * 1000.0
+        truck_id = rng.randrange(WORLD_TRUCKS)
         out.append(TripSpec(
-            trip_id=k, truck_id=rng.randrange(WORLD_TRUCKS), route=route.name,
-            reverse=rng.random() < 0.5, gross_mass_kg=draw_gross_mass(rng),
+            trip_id=k, truck_id=truck_id, route=route.name,
+            reverse=rng.random() < 0.5, gross_mass_kg=draw_gross_mass(rng, empty[truck_id]),
             driver_id=k, seed=seed * 100_000 + 20_000 + k, distance_m=dist,
             start_m=rng.uniform(0.0, route.length_m - dist - 1_000.0),
             style=rng.choices(styles, weights)[0]))
     return FleetSpec(
-        "world" if world_k == 1.0 else f"world-k{world_k:g}", seed,
-        tuple(seed * 1_000 + 1_000 + i for i in range(WORLD_TRUCKS)), 3.0, base.routes,
+        "world" if world_k == 1.0 else f"world-k{world_k:g}", seed, truck_seeds, vary_pct,
+        base.routes,
         tuple(out), tuple(seed * 100_000 + 50_000 + k for k in range(trips)), world_k=world_k)
 
 
@@ -296,6 +302,10 @@ def style_profile(style: str, seed: int) -> Any:
                              coast_per_km=r.uniform(0.0, 0.03), coast_before_descent=0.1,
                              slowdowns_per_100km=r.uniform(2.0, 8.0),
                              overspeed_kmh=r.uniform(3.0, 4.0))
+    if style == "pcc":  # cruise whose set speed the gateway's PCC plans (run_trip)
+        return DriverProfile(set_speed_kmh=r.uniform(79.0, 86.0), speed_drift_kmh=0.3,
+                             pedal_share=0.0, coast_per_km=0.0, coast_before_descent=0.0,
+                             slowdowns_per_100km=r.uniform(0.5, 4.0), overspeed_kmh=6.0)
     if style == "predictive":  # cruise control that coasts into every descent it sees
         return DriverProfile(set_speed_kmh=r.uniform(80.0, 85.0), speed_drift_kmh=0.3,
                              pedal_share=0.0, coast_per_km=0.0, coast_before_descent=1.0,
@@ -385,12 +395,18 @@ def run_trip(
     params = cond.apply(_truck(spec, trip))
     road = trip_road(spec, trip)
     profile = style_profile(trip.style, spec.driver_seeds[trip.driver_id])
+    pcc = None
+    if trip.style == "pcc":  # what the gateway's PCC knows: road, CVW, spec sheet
+        from replay.truck.pcc_driver import PccSetSpeed
+
+        pcc = PccSetSpeed(road, cond.ecu_mass_kg)
     driver = Driver(
         params,
         profile,
         seed=trip.seed,
         slope_ahead=road.slope_at,
         speed_limit_at=road.speed_limit_fn(),
+        set_speed_plan=pcc,
     )
     trace = simulate(params, road, driver, distance_m=trip.distance_m, dt=spec.dt_s,
                      world=cond.along(road))
@@ -403,6 +419,9 @@ def run_trip(
                               excerpt_s)
     entry = _manifest_entry(trip, name, params, road, profile, trace.summary(), spec.dt_s)
     entry["world"] = cond.to_dict()
+    if pcc is not None:
+        entry["pcc_driver"] = {"plans": pcc.plans, "failures": pcc.failures,
+                               "mass_kg": float(pcc.model.mass_kg)}
     entry["files"] = files
     entry["wall_s"] = time.perf_counter() - wall0
     return entry

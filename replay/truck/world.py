@@ -190,7 +190,9 @@ def draw_gross_mass(rng: random.Random, empty_kg: float = 15_100.0) -> float:
     else:
         payload = rng.gauss(22_000.0, 4_000.0)
     lo, hi = GROSS_RANGE_KG
-    return round(min(max(empty_kg + max(payload, 0.0), max(lo, empty_kg)), hi), -1)
+    floor = max(lo, empty_kg)  # an empty run weighs what the truck weighs
+    gross = round(min(max(empty_kg + max(payload, 0.0), floor), hi), -1)
+    return gross if gross >= floor else gross + 10.0  # rounded to 10 kg, never below it
 
 
 def ecu_mass_estimate(true_mass_kg: float, error_pct: float, seed: int) -> float:

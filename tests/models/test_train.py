@@ -350,3 +350,56 @@ def test_mass_aux_without_trip_masses_trains_without_it(windows, tmp_path, caplo
     ckpt = load_checkpoint(tmp_path / "nv" / "model.pt")
     assert ckpt.config.mass_aux == 0.0
     assert not any(k.startswith("mass_head.") for k in ckpt.state_dict)
+
+
+def test_by_condition_needs_a_fleet_manifest(trained, window_file) -> None:  # noqa: F811
+    from gateway.errors import InputFormatError
+    from models.evaluate import evaluate_by_condition
+
+    root, _ = trained
+    with pytest.raises(InputFormatError, match="manifest"):
+        evaluate_by_condition(root, window_file)
+
+
+def test_by_condition_table_and_cli(trained, windows, window_file, tmp_path, capsys) -> None:  # noqa: F811
+    """Every window of the test split and the held-out truck lands in one band per
+    condition; the band MAEs are the windows' MAEs (a one-label band equals Table I)."""
+    import contextlib
+    import io
+    import shutil
+
+    from gateway.cli import main
+    from models.evaluate import evaluate_by_condition
+
+    root, _ = trained
+    data = tmp_path / "fleet"
+    data.mkdir()
+    cache = data / window_file.name
+    shutil.copy(window_file, cache)
+    trips = []
+    for k, t in enumerate(windows.trips):  # loads 18..42 t, cold and warm, calm and windy
+        trips.append({"name": t["name"], "gross_mass_kg": 18_000.0 + 3_000.0 * k,
+                      "style": ("cc", "eco")[k % 2],
+                      "world": {"ambient_c": -5.0 + 5.0 * k, "wind_mean_mps": 3.0}})
+    (data / "manifest.json").write_text(json.dumps({"trips": trips}))
+    table = evaluate_by_condition(root, cache)
+    n_eval = windows.indices("test").size + windows.indices("holdout").size
+    for band in ("load", "temperature", "wind", "driver"):
+        assert sum(row["windows"] for row in table[band].values()) == n_eval
+    (only,) = table["wind"].values()  # every trip in 2.5-4 m/s
+    full = evaluate(root, cache)
+    for kind in ("nvformer", "lstm", "transformer"):
+        n_test, n_hold = windows.indices("test").size, windows.indices("holdout").size
+        pooled = (full["test"][kind]["torque_mae"] * n_test
+                  + full["holdout"][kind]["torque_mae"] * n_hold) / (n_test + n_hold)
+        assert only[kind]["torque_mae"] == pytest.approx(pooled, rel=1e-5)
+    assert set(table["driver"]) <= {"cc", "eco"}
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["evaluate", "--models", str(root), "--data", str(cache), "--by-condition",
+                   "--json"])
+    assert rc == 0
+    text = buf.getvalue()
+    assert "Table I by trip condition" in text and "load: nvformer better than" in text
+    last = json.loads(text.strip().splitlines()[-1])
+    assert last["by_condition"]["wind"] == json.loads(json.dumps(table["wind"]))

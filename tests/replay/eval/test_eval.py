@@ -343,3 +343,37 @@ def test_sensitivity_table(tmp_path) -> None:
     assert (tmp_path / "sensitivity.md").read_text().count("| CC |") == 1
     assert (tmp_path / "sensitivity.md").read_text().count("| Rule-based PCC") == 1
     assert (tmp_path / "k2" / "runs.csv").exists()
+
+
+def test_a_road_whose_targets_no_method_holds_is_read_where_they_drove() -> None:
+    """long_climb-like: every run 2-3 m/s below its target; a parabola through those
+    points read at 21.5 m/s would extrapolate, so the road is read at the highest speed
+    every method reached, and the table says so."""
+    rows = []
+    for m, a, bias in (("pcc", 40.0, -2.6), ("cc", 42.0, -2.9), ("oracle", 39.0, -2.5)):
+        rows += _rows(m, "climb", lambda v, a=a: a + 4.0 * (v - 19.0) ** 2 + v, bias=bias)
+        rows += _rows(m, "flat", lambda v, a=a: a - 10.0 + 0.5 * v)
+    s = ev.aggregate(rows, ("pcc", "cc", "oracle"), degree=2)
+    hi = 23.0 - 2.9  # cc's fastest run: the lowest top speed of the three
+    assert ev.read_speeds({m: {"climb": [r for r in rows if r["method"] == m
+                                         and r["road"] == "climb"]}
+                           for m in ("pcc", "cc", "oracle")}, ("pcc", "cc", "oracle")) == {
+        "climb": pytest.approx(hi)}
+    for m, a in (("pcc", 40.0), ("cc", 42.0), ("oracle", 39.0)):
+        assert s[m].per_road["climb"]["read_at_mps"] == pytest.approx(hi)
+        assert s[m].per_road["climb"]["fuel"] == pytest.approx(a + 4.0 * (hi - 19.0) ** 2 + hi,
+                                                               rel=1e-6)
+        assert s[m].per_road["flat"]["read_at_mps"] == pytest.approx(21.5)
+    assert s["pcc"].read_off == {"climb": pytest.approx(hi)} and s["pcc"].roads == 2
+    assert "climb at" in ev.markdown_table(s)
+    assert ev.json_methods(s)["pcc"]["read_off"] == s["pcc"].read_off
+
+
+def test_a_road_with_no_speed_every_method_reached_is_left_out_and_named() -> None:
+    rows = _rows("pcc", "r1", lambda v: 30.0) + _rows("cc", "r1", lambda v: 33.0)
+    rows += _rows("pcc", "r2", lambda v: 50.0, bias=-4.0)  # pcc never above 19.6 m/s
+    rows += _rows("cc", "r2", lambda v: 60.0, bias=+1.0)   # cc never below 20.4 m/s
+    s = ev.aggregate(rows, ("pcc", "cc"))
+    assert s["pcc"].roads == 1 and s["pcc"].fuel_l_per_100km == pytest.approx(30.0)
+    assert s["pcc"].unread_roads == ["r2"] and s["pcc"].per_road["r2"]["read_at_mps"] is None
+    assert "Left out of the averages" in ev.markdown_table(s)

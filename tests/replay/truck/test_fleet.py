@@ -196,6 +196,28 @@ def test_world_fleet_spec() -> None:
     assert world_fleet(0) == spec and world_fleet(1) != spec
 
 
+def test_world_fleet_loads_sit_on_each_trucks_own_empty_mass() -> None:
+    """A sibling's tractor is up to 3 % heavier than the series': an empty run of that
+    truck must still weigh at least its empty mass (the first full run stopped at trip
+    ~114 on 15,180 kg against 15,186 kg)."""
+    from replay.truck.fleet import _truck, world_fleet
+
+    for seed in (0, 1, 2):
+        spec = world_fleet(seed)
+        for trip in spec.trips:
+            assert _truck(spec, trip).gross_mass_kg == pytest.approx(trip.gross_mass_kg)
+
+
+def test_drawn_gross_mass_never_rounds_below_the_empty_mass() -> None:
+    import random
+
+    from replay.truck.world import draw_gross_mass
+
+    rng = random.Random(5)
+    for empty in (15_184.0, 15_186.0, 14_655.0, 15_555.5):
+        assert min(draw_gross_mass(rng, empty) for _ in range(2000)) >= empty
+
+
 def test_world_fleet_small_run(tmp_path: Path) -> None:
     from replay.truck.fleet import world_fleet
 
