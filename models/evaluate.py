@@ -138,11 +138,7 @@ def evaluate(models_dir: Path, data: Path, stride: int | None = None,
     results: Results = {"test": {}, "holdout": {}}
     cache = {} if cache is None else cache
     for kind in MODEL_KINDS:
-        path = models_dir / kind / "model.pt"
-        if not path.is_file():
-            raise ModelError(f"no {kind} checkpoint at {path}")
-        ckpt = load_checkpoint(path)
-        ws = _window_set(ckpt, path, data, stride, cache)
+        ckpt, ws = _checkpoint_and_windows(models_dir, kind, data, stride, cache)
         model = ckpt.build().eval()  # once per checkpoint, for every split and figure
         fit = (context_mass_rmse(ckpt, ws, ws.indices("train"), model=model)
                if kind == "nvformer" else None)  # the mass on the trips it learnt from
@@ -160,10 +156,15 @@ def evaluate(models_dir: Path, data: Path, stride: int | None = None,
     return results
 
 
-def _window_set(ckpt: Checkpoint, path: Path, data: Path, stride: int | None,
-                cache: dict[str, WindowSet]) -> WindowSet:
-    """The checkpoint's window set rebuilt from ``data`` (``cache``d by config); refused
-    when its digest is not the one the checkpoint was trained on (unless ``stride``)."""
+def _checkpoint_and_windows(models_dir: Path, kind: str, data: Path, stride: int | None,
+                            cache: dict[str, WindowSet]) -> tuple[Checkpoint, WindowSet]:
+    """``models_dir/kind/model.pt`` and its window set rebuilt from ``data`` (``cache``d
+    by config); refused when that set's digest is not the one the checkpoint was trained
+    on (unless ``stride`` asks for other windows)."""
+    path = models_dir / kind / "model.pt"
+    if not path.is_file():
+        raise ModelError(f"no {kind} checkpoint at {path}")
+    ckpt = load_checkpoint(path)
     dcfg = _dataset_config(ckpt)
     if stride is not None:
         dcfg = DatasetConfig(**{**dcfg.__dict__, "stride": stride})
@@ -175,7 +176,7 @@ def _window_set(ckpt: Checkpoint, path: Path, data: Path, stride: int | None,
     if stride is None and want is not None and want != ws.digest():
         raise ModelError(f"{path}: trained on data set {want}, --data gives {ws.digest()} "
                          "(other data)")
-    return ws
+    return ckpt, ws
 
 
 def evaluate_by_condition(models_dir: Path, data: Path, stride: int | None = None,
@@ -188,11 +189,7 @@ def evaluate_by_condition(models_dir: Path, data: Path, stride: int | None = Non
     cache = {} if cache is None else cache
     table: dict[str, Any] = {}
     for kind in MODEL_KINDS:
-        path = models_dir / kind / "model.pt"
-        if not path.is_file():
-            raise ModelError(f"no {kind} checkpoint at {path}")
-        ckpt = load_checkpoint(path)
-        ws = _window_set(ckpt, path, data, stride, cache)
+        ckpt, ws = _checkpoint_and_windows(models_dir, kind, data, stride, cache)
         idx = np.concatenate([ws.indices("test"), ws.indices("holdout")])
         pred, truth = predict_windows(ckpt, ws, idx)
         part = split_by_condition({kind: pred}, truth, ws.trip_index[idx],
