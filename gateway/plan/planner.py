@@ -42,7 +42,7 @@ class PlanStepConfig:
     # "paper" (the optimizer's configured cost) or "time": fuel + a price of time, the
     # price at which holding v_t on a flat road is optimal in the seed model's physics
     # (gateway.plan.pcc.flat_time_price), or, without a seed model, the predictor's own
-    # (time_price_auto)
+    # (time_price_auto, predicted_time_price)
     cost: str = "paper"
     # within the indifference band: "target" (the candidate nearest the target speed) or
     # "physics" (the one the seed model's physics finds cheapest, same cost)
@@ -65,7 +65,7 @@ def flat_pair(v_target: float, dv: float, l_f: int = L_F) -> np.ndarray:
     return out
 
 
-def flat_time_price(pred_pair: np.ndarray, v_target: float, dv: float, ds: float = DS
+def predicted_time_price(pred_pair: np.ndarray, v_target: float, dv: float, ds: float = DS
                     ) -> float:
     """Price of time [L/s] from the predicted fuel of ``flat_pair``: the marginal fuel of
     going faster over the look-ahead per second saved, clipped to [0, 0.05]."""
@@ -200,7 +200,7 @@ class Planner:
                                 f"({n}, {L_F}, 3)")
         lam = None
         if probe:
-            lam = flat_time_price(pred[-2:], vt, c.time_price_dv)
+            lam = predicted_time_price(pred[-2:], vt, c.time_price_dv)
             pred = pred[:-2]
         elif c.cost == "time" and self.seeds is not None:
             lam = self.price_of_time(vt, mass_kg)

@@ -20,7 +20,9 @@ class PlanningError(NpcError):
 class PlanCost:
     total: float
     fuel: float  # w1 * sum(f)
-    speed: float  # w2 * |mean(v) - v_target|
+    # the part that is not fuel: w2 * |mean(v) - v_target| with the paper's cost,
+    # lambda * time with the time price (``planner.cost``); named for the paper's term
+    speed: float
     fuel_l: float  # sum(f) [L] over the horizon
     mean_v: float  # [m/s]
 

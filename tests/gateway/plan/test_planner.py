@@ -153,16 +153,16 @@ def test_bench_plan_with_shipped_model_measures_speedup_vs_naive():
 
 
 def test_time_price_from_the_models_own_flat_road_fuel_curve():
-    from gateway.plan.planner import flat_pair, flat_time_price
+    from gateway.plan.planner import flat_pair, predicted_time_price
 
     pair = flat_pair(22.0, 0.3)
     assert pair.shape == (2, L_F, 3) and pair[0, 0, 0] == pytest.approx(21.7)
     pred = np.zeros((2, L_F, 3))
     pred[0, :, 2] = 0.90 / L_F
     pred[1, :, 2] = 0.93 / L_F  # 0.03 L more for 0.6 m/s faster over 3 km
-    assert flat_time_price(pred, 22.0, 0.3) == pytest.approx(0.05 * 22.0 ** 2 / 3000.0)
+    assert predicted_time_price(pred, 22.0, 0.3) == pytest.approx(0.05 * 22.0 ** 2 / 3000.0)
     pred[1, :, 2] = 0.80 / L_F  # a model that says faster is cheaper: no negative price
-    assert flat_time_price(pred, 22.0, 0.3) == 0.0
+    assert predicted_time_price(pred, 22.0, 0.3) == 0.0
     st = filled_store()
     tr = RouteTracker(route())
     plain = Planner(PhysicsTestDoublePredictor(), tr).plan(0.0, st, 22.0, v_target=22.0)
