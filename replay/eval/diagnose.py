@@ -46,12 +46,18 @@ import numpy as np
 
 from gateway.features import DS
 from gateway.plan.optimize import Optimizer, OptimizerConfig
+from gateway.plan.planner import flat_pair, predicted_time_price
 from replay.eval.truth import TruthPredictor, start_speeds
 
 log = logging.getLogger(__name__)
 
 MODELS: tuple[str, ...] = ("nvformer", "lstm", "transformer")
 ROAD_TYPES: tuple[str, ...] = ("climb", "crest", "descent", "undulating", "flat")
+# the speed price: what going faster costs on a flat road by the model, over what it
+# costs by the truck's true physics, at each state (the price of time each implies from
+# constant speeds v_t -/+ SPEED_PRICE_DV over the look-ahead; 1 = the truth; below 1
+# the model thinks speed cheap and picks faster candidates)
+SPEED_PRICE_DV = 0.5
 TERMINAL_G_PER_KWH = 200.0  # what kinetic energy left below the target costs to make again
 
 
@@ -213,6 +219,19 @@ class TrueCost:
         return self.opt.w1 * (fuel + term) + rest, ans.over_full_load == 0
 
 
+def speed_price(predictor: Any, truth: Any, samples: np.ndarray, latest: np.ndarray,
+                v_target: float, l_f: int) -> float:
+    """The model's price of time on a flat road over the truth's (``SPEED_PRICE_DV``):
+    1 = the truck's physics, < 1 = the model thinks speed cheaper than it is; NaN where
+    the truth's price is zero."""
+    pair = flat_pair(v_target, SPEED_PRICE_DV, l_f)
+    lam_true = predicted_time_price(np.asarray(truth.predict(samples, latest, pair)),
+                                    v_target, SPEED_PRICE_DV)
+    lam = predicted_time_price(np.asarray(predictor.predict(samples, latest, pair)),
+                               v_target, SPEED_PRICE_DV)
+    return lam / lam_true if lam_true > 0.0 else math.nan
+
+
 def profile_futures(v0: float, v: np.ndarray, theta: np.ndarray, ds: float = DS
                     ) -> np.ndarray:
     """(1, l_f, 3) a speed profile as a candidate: v, a = (v_k^2 - v_{k-1}^2)/(2 ds), theta."""
@@ -314,6 +333,8 @@ def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[
     row["band_regret"] = float(c_true[truth_pick]) - best if feasible[truth_pick] else math.nan
     for name, pred in predictors.items():
         p = np.asarray(pred.predict(st.samples, st.latest, fut), dtype=np.float64)
+        row[f"{name}.speed_price"] = speed_price(pred, cost.truth, st.samples, st.latest,
+                                                 st.v_target, fut.shape[1])
         pc = opt.costs(fut, p, st.v_target, price)[0]
         pick = opt.optimize(0.0, fut, p, st.v_target, s_start=st.s, time_price=price,
                             tiebreak=second).index
@@ -416,6 +437,10 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> Diagnosis:
             for f in FIGURES:
                 g[f"{m}.{f}"] = _mean(rs, f"{m}.{f}")
             g[f"{m}.regret_pick_pct"] = 100.0 * g[f"{m}.regret_pick"] / g["best_true_cost"]
+            # the median: robust to states whose true price is near zero
+            prices = np.array([r.get(f"{m}.speed_price", math.nan) for r in rs])
+            g[f"{m}.speed_price"] = (float(np.nanmedian(prices)) if np.isfinite(prices).any()
+                                     else math.nan)
         # shares of the group's mean best cost (a state's own best can be ~0 downhill)
         g["family_gap_pct"] = 100.0 * g["family_gap"] / g["best_true_cost"]
         g["band_regret_pct"] = 100.0 * g["band_regret"] / g["best_true_cost"]
@@ -428,8 +453,8 @@ def markdown(d: Diagnosis) -> str:
     names = " / ".join(d.models)
     head = ["group", "states", "best cost [L]", "family gap %", "band regret %",
             f"model regret % ({names})", f"Spearman ({names})", f"Kendall ({names})",
-            f"top-1 ({names})", f"top-5 ({names})", "track |dv| [m/s]", "track fuel ratio",
-            "infeasible driven picks"]
+            f"top-1 ({names})", f"top-5 ({names})", f"speed price ({names})",
+            "track |dv| [m/s]", "track fuel ratio", "infeasible driven picks"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def per(g: dict[str, float], f: str, fmt: str) -> str:
@@ -441,8 +466,8 @@ def markdown(d: Diagnosis) -> str:
             f"{g['family_gap_pct']:.2f}", f"{g['band_regret_pct']:.2f}",
             per(g, "regret_pick_pct", "{:.2f}"), per(g, "spearman", "{:.2f}"),
             per(g, "kendall", "{:.2f}"), per(g, "top1", "{:.2f}"), per(g, "top5", "{:.2f}"),
-            f"{g['track_abs_dv']:.3f}", f"{g['track_fuel_ratio']:.3f}",
-            f"{g['driven_pick_infeasible']:.2f}"]) + " |")
+            per(g, "speed_price", "{:.2f}"), f"{g['track_abs_dv']:.3f}",
+            f"{g['track_fuel_ratio']:.3f}", f"{g['driven_pick_infeasible']:.2f}"]) + " |")
     return "\n".join(lines)
 
 

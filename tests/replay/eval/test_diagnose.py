@@ -80,4 +80,32 @@ def test_one_road_gives_the_figures_of_every_state():
     assert math.isfinite(r["family_gap"]) and "track_dv" in r  # the next 50 m were seen
     d = dg.aggregate(rows)
     assert d.states == len(rows) and "all" in d.groups
-    assert "| all |" in dg.markdown(d)
+    assert "| all |" in dg.markdown(d) and "speed price" in dg.markdown(d)
+    for m in dg.MODELS:
+        assert math.isfinite(d.groups["all"][f"{m}.speed_price"])
+
+
+def test_speed_price_is_one_for_the_truth_and_follows_a_model_s_fuel_slope():
+    """The speed price compares what going faster costs on a flat road by a model with
+    what it costs by the truck's physics."""
+    truth = TruthPredictor(TruckParams.default())
+
+    class Scaled:  # the truth's fuel x k: its price of time x k
+        def __init__(self, k: float) -> None:
+            self.k = k
+
+        def predict(self, samples, latest, futures):
+            out = np.array(truth.predict(samples, latest, futures), dtype=np.float64)
+            out[:, :, 2] *= self.k
+            return out
+
+    class FlatFuel:  # the same fuel whatever the speed: speed looks free
+        def predict(self, samples, latest, futures):
+            out = np.array(truth.predict(samples, latest, futures), dtype=np.float64)
+            out[:, :, 2] = 1e-3
+            return out
+
+    args = (None, None, 22.0, 60)
+    assert dg.speed_price(truth, truth, *args) == pytest.approx(1.0)
+    assert dg.speed_price(Scaled(0.5), truth, *args) == pytest.approx(0.5)
+    assert dg.speed_price(FlatFuel(), truth, *args) == 0.0
