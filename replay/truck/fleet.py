@@ -546,6 +546,11 @@ def generate(
     todo = [t for t in spec.trips if trips is None or t.trip_id in trips]
     if not todo:
         raise ConfigError("no trips selected")
+    for t in todo:  # every trip's truck and load before any simulation: a bad spec is
+        try:        # an error now, not after minutes of other trips
+            _truck(spec, t)
+        except ConfigError as exc:
+            raise ConfigError(f"trip {t.trip_id}: {exc}") from exc
     todo.sort(key=lambda t: -t.distance_m)  # longest first: better load balance
     jobs = [(spec, t, out, mcap, excerpt_s) for t in todo]
     wall0 = time.perf_counter()

@@ -208,6 +208,16 @@ def test_world_fleet_loads_sit_on_each_trucks_own_empty_mass() -> None:
             assert _truck(spec, trip).gross_mass_kg == pytest.approx(trip.gross_mass_kg)
 
 
+def test_a_trip_whose_load_cannot_be_built_fails_before_any_simulation(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    spec = tiny_fleet(0)
+    bad = replace(spec, trips=(*spec.trips[:1], replace(spec.trips[1], gross_mass_kg=9_000.0)))
+    with pytest.raises(ConfigError, match="trip 1: gross mass 9000 kg is below the empty"):
+        generate(bad, tmp_path, workers=1, mcap="none")
+    assert not list(tmp_path.glob("*.npz"))  # nothing simulated
+
+
 def test_drawn_gross_mass_never_rounds_below_the_empty_mass() -> None:
     import random
 
