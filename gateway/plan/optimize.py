@@ -20,6 +20,7 @@ is the plain arg-min.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,10 +111,13 @@ class Optimizer:
     def optimize(self, t: float, futures: np.ndarray, predictions: np.ndarray,
                  v_target: float, s_start: float, v_start: float | None = None,
                  time_price: float | None = None, terminal_mass_kg: float | None = None,
-                 tiebreak: np.ndarray | None = None) -> Plan:
+                 tiebreak: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None
+                 ) -> Plan:
         """The plan of the cheapest candidate; within the indifference band the one nearest
-        the target speed, or, given ``tiebreak`` (n,), the one cheapest by it (a second
-        opinion on costs the model cannot tell apart; NaN never wins)."""
+        the target speed, or, given ``tiebreak``, the one cheapest by it (a second
+        opinion on costs the model cannot tell apart; NaN never wins). ``tiebreak`` is
+        (n,) values, or a function of the band's candidate indices giving theirs (so that
+        a costly second opinion is computed for the few candidates in the band only)."""
         if not np.isfinite(v_target):
             raise PlanningError(f"target speed is not finite: {v_target}")
         total, fuel, mean_v, dev = self.costs(futures, predictions, v_target, time_price,
@@ -129,7 +133,8 @@ class Optimizer:
             near = ranking[total[ranking] <= total[ranking[0]] + band]
             if near.size > 1:
                 if tiebreak is not None:
-                    second = np.asarray(tiebreak, dtype=np.float64)[near]
+                    second = (np.asarray(tiebreak(near), dtype=np.float64) if callable(tiebreak)
+                              else np.asarray(tiebreak, dtype=np.float64)[near])
                     track = np.where(np.isfinite(second), second, np.inf)
                 else:
                     track = np.abs(fut_all[near, :, 0] - v_target).mean(axis=1)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 
@@ -210,7 +211,8 @@ class Planner:
         seed_mass = None if self.seeds is None else float(self.seeds.model_at(mass_kg).mass_kg)
         second = None
         if c.band_tiebreak == "physics" and self.seeds is not None:
-            second = self.physics_costs(fs.futures, v0, vt, lam, mass_kg)
+            # computed by the optimizer for the band's few candidates only
+            second = partial(self._band_physics_costs, fs.futures, v0, vt, lam, mass_kg)
         plan = self.optimizer.optimize(t, fs.futures, pred, vt, s_start=s_now, v_start=v0,
                                        time_price=lam, terminal_mass_kg=seed_mass,
                                        tiebreak=second)
@@ -238,6 +240,12 @@ class Planner:
         phys = np.zeros_like(fut)
         phys[:, :, 2] = np.where(tr.feasible, tr.fuel_l, np.nan)
         return self.optimizer.costs(fut, phys, v_target, lam, float(model.mass_kg))[0]
+
+    def _band_physics_costs(self, futures: np.ndarray, v0: float, v_target: float,
+                            lam: float | None, mass_kg: float | None,
+                            band: np.ndarray) -> np.ndarray:
+        """:meth:`physics_costs` of the candidates ``band`` (the optimizer's tie-break)."""
+        return self.physics_costs(futures[band], v0, v_target, lam, mass_kg)
 
     def price_of_time(self, v_target: float, mass_kg: float | None = None) -> float:
         """The price of time [L/s] at ``v_target`` in the seed model (cost "time")."""

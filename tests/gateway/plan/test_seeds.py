@@ -228,6 +228,20 @@ def test_the_physics_tiebreak_picks_inside_the_band_by_the_seed_models_cost():
     pred = np.full((3, L_F, 3), 0.01)
     pick = o.optimize(0.0, fut, pred, 22.0, 0.0, tiebreak=np.array([np.nan, 2.0, 1.0])).index
     assert pick == 2
+    # a function of the band's indices: asked for the band only, the same pick
+    asked = []
+
+    def lazy(band):
+        asked.append(np.array(band))
+        return np.array([np.nan, 2.0, 1.0])[band]
+
+    assert o.optimize(0.0, fut, pred, 22.0, 0.0, tiebreak=lazy).index == 2
+    assert sorted(asked[0].tolist()) == [0, 1, 2]
+    far = pred.copy()
+    far[0, :, 2] = 1.0  # candidate 0 far outside the band: never costed by the tiebreak
+    asked.clear()
+    assert o.optimize(0.0, fut, far, 22.0, 0.0, tiebreak=lazy).index == 2
+    assert sorted(asked[0].tolist()) == [1, 2]
 
 
 def test_the_stage_cache_gives_the_same_dp_as_computing_every_stage():

@@ -51,13 +51,14 @@ def test_live_views_of_npc_run_and_npc_sim(tmp_path):
         def client(name: str, url: str, topics: set[str]) -> None:
             got[name] = receive(url, topics, timeout_s=120.0)
 
-        threads = [threading.Thread(target=client, args=("sim", sim_url,
-                                                          {"/j1939/EEC1", "/j1939/CCVS1"})),
-                   threading.Thread(target=client, args=("gw", gw_url,
-                                                         {TOPIC_PLAN, TOPIC_STATUS}))]
-        for th in threads:
+        # the gateway's view first: by its first plan the truck has sent every frame
+        # kind, so the truck's view has all its channels when the second client connects
+        # (a client connecting while that server was still creating its channels once
+        # missed EEC1's for good; suspected: the server's advertise race, not verified)
+        for name, url, topics in (("gw", gw_url, {TOPIC_PLAN, TOPIC_STATUS}),
+                                  ("sim", sim_url, {"/j1939/EEC1", "/j1939/CCVS1"})):
+            th = threading.Thread(target=client, args=(name, url, topics))
             th.start()
-        for th in threads:
             th.join(150.0)
         gw.p.send_signal(signal.SIGTERM)
         assert gw.p.wait(30) == 0, gw.text()[-2000:]
