@@ -323,6 +323,7 @@ class PccPlanner(PhysicsPlanner):
     def __init__(self, model: PccVehicleModel, route: RouteTracker | None = None, *,
                  config: PccConfig | None = None, v_target: float = 22.0) -> None:
         super().__init__(model, route, config or PccConfig(), v_target)
+        self.prices = TimePrices(self.config.ds)
 
     @staticmethod
     def from_gateway_config(config: Any, route: RouteTracker | None,
@@ -351,7 +352,10 @@ class PccPlanner(PhysicsPlanner):
         theta = _segment_slopes(la)
         if theta.shape[0] != self.config.l_f or not np.all(np.isfinite(theta)):
             raise PlanningError("PCC: look-ahead has the wrong length or NaN")
-        return plan_pcc(self.model, self.config, theta, float(v_now), vt, t=float(t),
+        cfg = self.config
+        if cfg.cost == "time" and cfg.time_price_l_per_s is None:
+            cfg = replace(cfg, time_price_l_per_s=self.prices.get(self.model, vt))
+        return plan_pcc(self.model, cfg, theta, float(v_now), vt, t=float(t),
                         s_start=float(s_now), extra_info={"route_state": la.state.value})
 
 
@@ -383,6 +387,22 @@ def flat_time_price(model: DrivelineModel, v_target: float, ds: float = DS,
     if not math.isfinite(lam) or lam <= 0.0:
         raise PlanningError(f"no positive price of time at {v_target:.2f} m/s in the model")
     return lam
+
+
+class TimePrices:
+    """:func:`flat_time_price` once per (target speed, mass): it costs a DP's worth of
+    transitions (about 13 ms) and the target rarely changes between 50 m steps. Keyed on
+    the target rounded to 1 mm/s and the model's mass; computed at the first target."""
+
+    def __init__(self, ds: float = DS) -> None:
+        self.ds = ds
+        self._prices: dict[tuple[float, float], float] = {}
+
+    def get(self, model: DrivelineModel, v_target: float) -> float:
+        key = (round(float(v_target), 3), float(model.mass_kg))
+        if key not in self._prices:
+            self._prices[key] = flat_time_price(model, v_target, self.ds)
+        return self._prices[key]
 
 
 def _grid(model: DrivelineModel, cfg: PccConfig, v0: float, v_target: float,

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from gateway.plan.dp import DrivelineModel, StageCache
-from gateway.plan.pcc import MassModels, PccConfig, flat_time_price, paper_cost_members
+from gateway.plan.pcc import MassModels, PccConfig, TimePrices, paper_cost_members
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,7 +86,7 @@ class PhysicsSeeds:
         c = self.config
         self.dp = c.dp if c.n_multipliers is None else replace(c.dp,
                                                                n_multipliers=c.n_multipliers)
-        self._prices: dict[tuple[float, float], float] = {}
+        self.prices = TimePrices(self.dp.ds)
         self.cache = StageCache() if self.config.cache_stages else None
 
     def model_at(self, mass_kg: float | None = None) -> DrivelineModel:
@@ -95,11 +95,7 @@ class PhysicsSeeds:
 
     def price(self, v_target: float, mass_kg: float | None = None) -> float:
         """The flat-road price of time [L/s] at ``v_target`` in the seed model."""
-        model = self.model_at(mass_kg)
-        key = (round(v_target, 3), float(model.mass_kg))
-        if key not in self._prices:
-            self._prices[key] = flat_time_price(model, v_target, self.dp.ds)
-        return self._prices[key]
+        return self.prices.get(self.model_at(mass_kg), v_target)
 
     def futures(self, v0: float, v_target: float, theta: np.ndarray,
                 v_limit: np.ndarray | None = None, mass_kg: float | None = None

@@ -543,6 +543,9 @@ def run_fleet(args: argparse.Namespace) -> int:
                     "wall_s": res.wall_s,
                     "workers": args.workers,
                     "mean_gross_mass_kg": tot["mean_gross_mass_kg"],
+                    "gross_mass_range_kg": tot["gross_mass_range_kg"],
+                    "pcc_plans": tot["pcc_plans"], "pcc_failures": tot["pcc_failures"],
+                    "by_style": res.manifest["by_style"],
                 }
             )
         )

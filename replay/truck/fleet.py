@@ -576,7 +576,12 @@ def generate(
             "fuel_l_per_100km": fuel / dist * 1e5 if dist > 0 else None,
             "duration_s": sum(r["duration_s"] for r in results),
             "mean_gross_mass_kg": float(np.mean([r["gross_mass_kg"] for r in results])),
+            "gross_mass_range_kg": [min(r["gross_mass_kg"] for r in results),
+                                    max(r["gross_mass_kg"] for r in results)],
+            "pcc_plans": sum(r.get("pcc_driver", {}).get("plans", 0) for r in results),
+            "pcc_failures": sum(r.get("pcc_driver", {}).get("failures", 0) for r in results),
         },
+        "by_style": by_style(results),
         "generation": {"wall_s": wall, "workers": workers, "mcap": mcap, "excerpt_s": excerpt_s},
         "controller_mix": {s: sum(1 for r in results if r.get("style") == s)
                            for s in sorted({r.get("style") for r in results})},
@@ -584,6 +589,18 @@ def generate(
     }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
     return FleetResult(out, manifest, wall, results)
+
+
+def by_style(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Per controller style: trips, km and CPU seconds of simulation (``wall_s`` of the
+    trips, each in one worker): what each part of the mix costs to generate."""
+    out: dict[str, dict[str, float]] = {}
+    for r in results:
+        row = out.setdefault(str(r.get("style")), {"trips": 0, "km": 0.0, "cpu_s": 0.0})
+        row["trips"] += 1
+        row["km"] += r["distance_m"] / 1000.0
+        row["cpu_s"] += float(r.get("wall_s", 0.0))
+    return dict(sorted(out.items()))
 
 
 # ------------------------------------------------------------------------------- reading

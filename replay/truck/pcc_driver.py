@@ -17,7 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from gateway.plan.pcc import PccConfig, PccVehicleModel, flat_time_price, plan_time_priced
+from gateway.plan.pcc import PccConfig, PccVehicleModel, TimePrices, plan_time_priced
 from gateway.plan.types import PlanningError
 
 log = logging.getLogger(__name__)
@@ -36,27 +36,23 @@ class PccSetSpeed:
         self.model = PccVehicleModel() if mass_kg is None else PccVehicleModel(mass_kg=mass_kg)
         self.config = config or PccConfig(cost="time")
         self._offsets = self.config.ds * np.arange(self.config.l_f + 1, dtype=np.float64)
-        self._prices: dict[int, float] = {}  # target speed in 0.1 m/s -> time price
+        self.prices = TimePrices(self.config.ds)
         self.plans = 0
         self.failures = 0
 
     def _config_for(self, v_target: float) -> PccConfig:
-        key = round(v_target * 10.0)
-        lam = self._prices.get(key)
-        if lam is None:
-            lam = flat_time_price(self.model, key / 10.0, self.config.ds)
-            self._prices[key] = lam
+        # the drifting set speed's price at 0.1 m/s steps: a handful of prices per trip
+        lam = self.prices.get(self.model, round(v_target, 1))
         return replace(self.config, time_price_l_per_s=lam)
 
     def __call__(self, s: float, v: float, v_set: float) -> float:
         pts = np.minimum(s + self._offsets, float(self.road.length))  # type: ignore[attr-defined]
         z = np.asarray(self.road.altitude_at(pts), dtype=np.float64)  # type: ignore[attr-defined]
         theta = np.arctan(np.diff(z) / self.config.ds)
-        try:
-            self.config.window(v_set)  # a set speed outside PCC's window: cruise as set
+        try:  # a set speed outside PCC's window (a traffic slow-down) is a PlanningError
             plan = plan_time_priced(self.model, self._config_for(v_set), theta, float(v),
                                     v_set, s_start=s)
-        except (PlanningError, ValueError) as exc:
+        except PlanningError as exc:
             self.failures += 1
             log.debug("PCC driver: no plan at s=%.0f m (%s); cruise at the set speed", s, exc)
             return v_set

@@ -287,3 +287,31 @@ def test_seeds_with_and_without_the_cache_agree_on_the_first_step():
     plain = PhysicsSeeds(MODEL, SeedConfig(cache_stages=False)).futures(22.0, 22.0, th)
     # v0 = v_target: the two grids coincide
     np.testing.assert_allclose(cached, plain, atol=1e-5)
+
+
+def test_the_price_of_time_is_computed_once_per_target_and_mass(monkeypatch):
+    """The gateway's PCC with the time cost, the seeds and the fleet's PCC driver share
+    one cache (``pcc.TimePrices``): a 50 m step with the same target and mass does not
+    recompute the flat-road price."""
+    import gateway.plan.pcc as pcc
+
+    calls = []
+    real = pcc.flat_time_price
+
+    def counting(model, v_target, ds=pcc.DS):
+        calls.append((float(model.mass_kg), v_target))
+        return real(model, v_target, ds)
+
+    monkeypatch.setattr(pcc, "flat_time_price", counting)
+    prices = pcc.TimePrices()
+    a = prices.get(MODEL, 22.0)
+    assert prices.get(MODEL, 22.0) == a and prices.get(MODEL, 22.0004) == a
+    assert len(calls) == 1
+    prices.get(MODEL.with_mass(30_000.0), 22.0)
+    assert len(calls) == 2  # another mass: another price
+    planner = pcc.PccPlanner(MODEL, _route(), config=PccConfig(cost="time"), v_target=22.0)
+    first = planner.plan(0.0, None, 22.0, s_now=5_000.0)
+    calls.clear()
+    second = planner.plan(1.0, None, 22.0, s_now=5_000.0)
+    assert calls == [] and np.array_equal(first.v, second.v)
+    assert first.info["time_price"] == pytest.approx(real(MODEL, 22.0))

@@ -235,6 +235,11 @@ def test_world_fleet_small_run(tmp_path: Path) -> None:
     res = generate(spec, tmp_path, workers=1, mcap="none")
     m = load_manifest(tmp_path)
     assert m["world_k"] == 1.0 and sum(m["controller_mix"].values()) == 2
+    assert {k: v["trips"] for k, v in m["by_style"].items()} == m["controller_mix"]
+    assert sum(v["km"] for v in m["by_style"].values()) == pytest.approx(
+        m["totals"]["distance_m"] / 1000.0)
+    lo, hi = m["totals"]["gross_mass_range_kg"]
+    assert lo <= m["totals"]["mean_gross_mass_kg"] <= hi
     for entry in m["trips"]:
         w = entry["world"]
         assert w["k"] == 1.0 and w["gross_mass_kg"] == entry["gross_mass_kg"]

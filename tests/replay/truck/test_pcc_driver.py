@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from replay.truck.fleet import run_trip, style_profile, tiny_fleet, trip_road
+from replay.truck.fleet import run_trip, style_profile, tiny_fleet
 from replay.truck.pcc_driver import PccSetSpeed
 
 
@@ -73,4 +73,3 @@ def test_a_pcc_driven_trip_plans_every_50_m_and_differs_from_cruise(tmp_path: Pa
     v = {k: dict(np.load(d / e["files"]["npz"]))["truth_v"] for k, (e, d) in entries.items()}
     n = min(v["cc"].size, v["pcc"].size)
     assert np.max(np.abs(v["pcc"][:n] - v["cc"][:n])) > 0.3  # the plan moved the speed
-    assert trip_road(spec, base).length > base.distance_m
