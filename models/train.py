@@ -529,6 +529,11 @@ def run(args: argparse.Namespace) -> int:
                         progress=not args.no_progress, d=d)
         if d.main:
             print(json.dumps({k: v for k, v in summary.items() if k != "history"}))
+        if d.enabled:
+            # Every rank leaves together: a rank that tears its gloo group down while rank 0
+            # still writes the checkpoint can abort ("terminate called without an active
+            # exception", seen once in CI).
+            dist.barrier()
     finally:
         if d.enabled and dist.is_initialized():
             dist.destroy_process_group()
