@@ -150,6 +150,16 @@ class TrainConfig:
     # the weights, which is what is validated and saved (0.998: about 6 epochs of memory)
     group: int = 8  # windows sharing a sample set per batch slot: Sample Former runs once
     # per distinct set in a batch (<= 32 sets x 8 windows at batch 256): cheaper steps
+    # with a counterfactual set (models.counterfactual, --counterfactual): states per step
+    # whose candidates join the batch (8 states x 21 candidates = 168 more rows than the
+    # 256 windows), and the weight of their loss (the candidates' predicted minus true
+    # differences of mean normalised fuel from their state's mean, squared). Its scale,
+    # measured on the world fleet: the true differences' variance is 2.5e-5, and the
+    # world-fleet NVFormers trained without the term leave 43-62 % of it unexplained
+    # (1.1-1.6e-5) where their point MSE is 1.2e-3; 50 gives the term about half the
+    # point loss' weight at those values
+    counterfactual_batch: int = 8
+    counterfactual_weight: float = 50.0
 
 
 def context_tokens(cfg: NVFormerConfig) -> int:

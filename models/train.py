@@ -31,7 +31,7 @@ import torch.distributed as dist
 from torch import nn
 
 from gateway.errors import ConfigError, InputFormatError, NpcError
-from gateway.features import I_F, I_S, I_T
+from gateway.features import I_A, I_F, I_S, I_T, I_THETA, I_V
 from gateway.plan.predict import Normalization
 from models.baselines import build_model
 from models.checkpoint import Checkpoint, save_checkpoint
@@ -105,6 +105,67 @@ class TensorWindows:
         future = self.points[s[:, None] + self.ar_f]
         uniq, inverse = torch.unique(self.set_index[idx], return_inverse=True)
         return self.sets[uniq], inverse, latest, future[..., :3], future[..., 3:]
+
+
+class CfTensors:
+    """A counterfactual set (models.counterfactual) as normalised tensors: N states, K
+    candidates each; ``train`` / ``val``: the states of those splits' windows."""
+
+    def __init__(self, cf: Any, ws: WindowSet, norm: Normalization,
+                 device: torch.device) -> None:
+        known = [I_V, I_A, I_THETA]
+        lo = torch.tensor(norm.lo, dtype=torch.float32)
+        span = torch.tensor(norm.span, dtype=torch.float32)
+        self.k = int(cf.valid.shape[1])
+        self.window = torch.from_numpy(cf.window).long().to(device)
+        self.futures = ((torch.from_numpy(cf.futures).float() - lo[known]) / span[known]
+                        ).to(device)  # (N, K, l_f, 3)
+        self.fuel = ((torch.from_numpy(cf.target[..., 2]).float() - lo[I_F]) / span[I_F]
+                     ).mean(-1).to(device)  # (N, K): mean normalised fuel per segment
+        self.valid = torch.from_numpy(cf.valid).to(device)
+        split = np.array([t["split"] for t in ws.trips], dtype=object)[
+            ws.trip_index[cf.window]]
+        several = cf.valid.sum(axis=1) >= 2  # a difference needs two candidates
+        self.train = np.flatnonzero((split == "train") & several)
+        self.val = np.flatnonzero((split == "val") & several)
+
+    def rows(self, data: TensorWindows, states: torch.Tensor
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(sets (U,p,l_h,6), set index (B*K,), latest (B*K,l_h,6), futures (B*K,l_f,3))
+        of ``states``: every candidate of a state with its window's past."""
+        sets, inverse, latest, _, _ = data.batch(self.window[states])
+        fut = self.futures[states]
+        return (sets, inverse.repeat_interleave(self.k), latest.repeat_interleave(self.k, 0),
+                fut.reshape(-1, *fut.shape[2:]))
+
+    def loss(self, out: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+        """Mean squared error of the candidates' fuel differences from their state's mean
+        (feasible candidates only) of ``out`` (B*K, l_f, 3), predicted against true."""
+        pred = out[..., 2].mean(-1).reshape(-1, self.k)  # (B, K)
+        true = self.fuel[states]
+        m = self.valid[states].to(pred.dtype)
+        n = m.sum(1, keepdim=True).clamp(min=1.0)
+        d_pred = pred - (pred * m).sum(1, keepdim=True) / n
+        d_true = true - (true * m).sum(1, keepdim=True) / n
+        return (((d_pred - d_true) ** 2) * m).sum() / m.sum().clamp(min=1.0)
+
+
+@torch.no_grad()
+def evaluate_cf_loss(model: nn.Module, data: TensorWindows, cf: CfTensors, states: np.ndarray,
+                     batch: int, d: Dist) -> float:
+    """The counterfactual loss over ``states`` (all ranks' shards, as evaluate_loss)."""
+    model.eval()
+    total = torch.zeros(2, dtype=torch.float64)
+    shard = _shard(states, d, None)
+    for k in range(0, shard.size, batch):
+        st = torch.from_numpy(shard[k : k + batch]).to(cf.window.device)
+        sets, inverse, latest, futures = cf.rows(data, st)
+        out = model(sets, latest, futures, inverse)
+        total[0] += float(cf.loss(out, st)) * st.numel()
+        total[1] += st.numel()
+    if d.enabled:
+        dist.all_reduce(total)
+    return float(total[0] / max(1.0, float(total[1])))
 
 
 def lr_at(step: int, steps_per_epoch: int, cfg: TrainConfig, lr: float,
@@ -194,6 +255,8 @@ class _Run:
     best: tuple[float, int] = (math.inf, -1)  # (validation loss, epoch)
     stale: int = 0
     schedule: tuple[int, int] = (0, 0)  # (warm-up epochs, total epochs)
+    cf: CfTensors | None = None  # counterfactual candidates (their loss joins each step)
+    cf_rng: np.random.Generator | None = None  # which states join a step
 
 
 def train(
@@ -205,8 +268,11 @@ def train(
     *,
     progress: bool = True,
     d: Dist | None = None,
+    counterfactual: Any = None,
 ) -> dict[str, Any]:
-    """Train a ``kind`` model on ``ws`` into ``out_dir``; the training summary.
+    """Train a ``kind`` model on ``ws`` into ``out_dir``; the training summary. With
+    ``counterfactual`` (a ``models.counterfactual.CfSet`` of these windows) every step
+    adds its fuel-difference loss (``TrainConfig.counterfactual_*``).
 
     Steps: threads and seeds, the windows to use, the auxiliary mass task, data and
     model, then the epochs (train, validate, re-fit the schedule, checkpoint, stop?) and
@@ -222,6 +288,16 @@ def train(
     train_idx, val_idx = _window_indices(ws, tcfg)
     cfg, mass_aux, mass_scale = _mass_task(cfg, ws, train_idx)
     run = _build_run(ws, cfg, tcfg, d, threads, device, train_idx, mass_aux, mass_scale)
+    if counterfactual is not None:
+        counterfactual.check_windows(ws)
+        run.cf = CfTensors(counterfactual, ws, run.norm, device)
+        if run.cf.train.size == 0:
+            raise InputFormatError("the counterfactual set has no training states")
+        run.cf_rng = np.random.default_rng(tcfg.seed + 1_000 + d.rank)
+        run.data_summary["counterfactual"] = {
+            key: v for key, v in counterfactual.meta.items() if key != "skipped_trips"} | {
+            "train_states": int(run.cf.train.size), "val_states": int(run.cf.val.size),
+            "weight": tcfg.counterfactual_weight, "batch": tcfg.counterfactual_batch}
     run.t0 = time.monotonic()
     if d.main:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -312,15 +388,21 @@ def _run_epochs(run: _Run, ws: WindowSet, train_idx: np.ndarray, val_idx: np.nda
         shard = _shard(train_idx, d, rng, ws.set_index, tcfg.group)
         train_loss = _train_epoch(run, shard, epoch)
         val_loss = evaluate_loss(run.averaged, run.data, val_idx, 4 * tcfg.batch_size, d)
+        row = {"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss}
+        score = val_loss  # what early stopping and model.pt go by: the training objective
+        if run.cf is not None and run.cf.val.size:
+            val_cf = evaluate_cf_loss(run.averaged, run.data, run.cf, run.cf.val, 32, d)
+            row["val_cf_loss"] = val_cf
+            score = val_loss + tcfg.counterfactual_weight * val_cf
+            row["val_objective"] = score
         elapsed = time.monotonic() - run.t0
         if tcfg.time_limit_s:  # re-fit as epochs slow down (shared machines): only shrinks
             run.schedule = _fit_schedule(tcfg, elapsed, d, epoch + 1, run.schedule)
-        run.history.append({"epoch": epoch + 1, "train_loss": train_loss,
-                            "val_loss": val_loss, "lr": run.opt.param_groups[0]["lr"],
-                            "time_s": round(elapsed, 2)})
-        improved = val_loss < run.best[0] - tcfg.min_delta
+        run.history.append(row | {"lr": run.opt.param_groups[0]["lr"],
+                                  "time_s": round(elapsed, 2)})
+        improved = score < run.best[0] - tcfg.min_delta
         if improved:
-            run.best, run.stale = (val_loss, epoch + 1), 0
+            run.best, run.stale = (score, epoch + 1), 0
         else:
             run.stale += 1
         if d.main:
@@ -369,15 +451,31 @@ def _batch_loss(run: _Run, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]
     """(prediction MSE, the loss to minimise: plus mass_aux times the mass MSE over the
     windows whose trip mass is known) of the windows ``b``."""
     sets, inverse, latest, futures, target = run.data.batch(b)
+    n = b.numel()
+    states = None
+    if run.cf is not None and run.cf_rng is not None:  # the candidates join the same pass
+        pick = run.cf_rng.choice(run.cf.train, min(run.tcfg.counterfactual_batch,
+                                                   run.cf.train.size), replace=False)
+        states = torch.from_numpy(pick).to(b.device)
+        c_sets, c_inv, c_latest, c_fut = run.cf.rows(run.data, states)
+        inverse = torch.cat([inverse, c_inv + sets.shape[0]])
+        sets = torch.cat([sets, c_sets])
+        latest = torch.cat([latest, c_latest])
+        futures = torch.cat([futures, c_fut])
     if run.mass_scale is None:
         out = run.net(sets, latest, futures, inverse)
-        loss = nn.functional.mse_loss(out, target)
-        return loss, loss
-    out, mass = run.net(sets, latest, futures, inverse, with_mass=True)
-    loss = nn.functional.mse_loss(out, target)
-    m_true, known = run.data.mass_target(b, *run.mass_scale)
-    aux = ((mass - m_true) ** 2 * known).sum() / known.sum().clamp(min=1)
-    return loss, loss + run.mass_aux * aux
+        mass = None
+    else:
+        out, mass = run.net(sets, latest, futures, inverse, with_mass=True)
+    loss = nn.functional.mse_loss(out[:n], target)
+    total = loss
+    if mass is not None and run.mass_scale is not None:
+        m_true, known = run.data.mass_target(b, *run.mass_scale)
+        aux = ((mass[:n] - m_true) ** 2 * known).sum() / known.sum().clamp(min=1)
+        total = total + run.mass_aux * aux
+    if states is not None and run.cf is not None:
+        total = total + run.tcfg.counterfactual_weight * run.cf.loss(out[n:], states)
+    return loss, total
 
 
 def _end_epoch(run: _Run, epoch: int, train_loss: float, val_loss: float, improved: bool,
@@ -386,8 +484,9 @@ def _end_epoch(run: _Run, epoch: int, train_loss: float, val_loss: float, improv
     loss improved, ``model.pt``."""
     if run.bar is not None:
         run.bar.set_postfix(epoch=epoch + 1, loss=f"{train_loss:.5f}", val=f"{val_loss:.5f}")
-    log.info("epoch %d train %.6f val %.6f%s", epoch + 1, train_loss, val_loss,
-             " *" if improved else "")
+    cf = run.history[-1].get("val_cf_loss") if run.history else None
+    log.info("epoch %d train %.6f val %.6f%s%s", epoch + 1, train_loss, val_loss,
+             "" if cf is None else f" val_cf {cf:.3e}", " *" if improved else "")
     summary = _train_summary(run.tcfg, run.history, run.best, elapsed, run.d, run.threads,
                              "running", run.schedule)
     ckpt = Checkpoint(run.cfg, _weights(run.averaged), run.norm, run.data_summary, summary)
@@ -478,6 +577,10 @@ def _train_summary(tcfg: TrainConfig, history: list[dict[str, float]], best: tup
         "epochs_run": len(history),
         "best_epoch": best[1],
         "best_val_loss": best[0],
+        # what best_val_loss is: the point loss, or with counterfactuals the objective
+        # (point loss + weight x counterfactual loss)
+        "selected_by": "val_objective" if any("val_objective" in h for h in history)
+        else "val_loss",
         "final_train_loss": history[-1]["train_loss"] if history else None,
         "final_val_loss": history[-1]["val_loss"] if history else None,
         "time_s": round(elapsed, 2),
@@ -523,10 +626,17 @@ def run(args: argparse.Namespace) -> int:
             warmup_epochs=args.warmup_epochs, patience=args.patience, seed=args.seed,
             threads=args.threads, max_train_windows=args.max_train_windows,
             time_limit_s=args.time_limit, ema=args.ema,
+            counterfactual_weight=args.counterfactual_weight,
+            counterfactual_batch=args.counterfactual_batch,
         )
         cfg = config_for(args.model, **parse_overrides(args.set, args.model))
+        cf = None
+        if args.counterfactual is not None:
+            from models.counterfactual import CfSet
+
+            cf = CfSet.load(args.counterfactual)
         summary = train(args.model, ws, args.out, tcfg, cfg,
-                        progress=not args.no_progress, d=d)
+                        progress=not args.no_progress, d=d, counterfactual=cf)
         if d.main:
             print(json.dumps({k: v for k, v in summary.items() if k != "history"}))
         if d.enabled:

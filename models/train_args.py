@@ -34,3 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="model config override, e.g. --set d_model=48 (repeatable)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--counterfactual", type=Path, default=None, metavar="FILE",
+                   help="counterfactual candidates of the same windows (python -m "
+                        "models.counterfactual): adds their fuel-difference loss")
+    p.add_argument("--counterfactual-weight", type=float, default=t.counterfactual_weight)
+    p.add_argument("--counterfactual-batch", type=int, default=t.counterfactual_batch,
+                   help="states per step")

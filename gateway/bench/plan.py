@@ -5,7 +5,11 @@ ONNX model when it loads, otherwise the physics test double -- the output's
 ``predictor`` field says which ("test-double" is not a model figure). The history is a
 synthetic 110 km trip in a full ``PrimitiveStore`` on a rolling route, as on the road.
 ``p50_ms``/``p99_ms`` are for a regular step (sample primitives cached, as between
-refreshes); ``refresh_ms`` is one step that also re-selects the sample primitives.
+refreshes) on a look-ahead 50 m on from the last, after the previous step prepared it
+(``Planner.prepare``: with ``--seeds`` their DP is solved while the truck drives to the
+point, ``prepare_p50_ms``); ``cold_p50_ms``/``cold_p99_ms`` are the same steps with
+nothing prepared (a first step, or one after the target or the mass changed);
+``refresh_ms`` is one step that also re-selects the sample primitives.
 """
 
 from __future__ import annotations
@@ -99,22 +103,26 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
     planner = Planner(predictor, RouteTracker(route), futures=FutureConfig(x=x), seeds=seeds)
     v_now = 22.0
 
+    walk = Walk(planner.route, s_now)
     t0 = time.perf_counter()
     planner.plan(0.0, store, v_now, s_now=s_now)  # first step: selects sample primitives
     refresh_ms = (time.perf_counter() - t0) * 1e3
-    for _ in range(args.warmup):
-        planner.plan(0.0, store, v_now, s_now=s_now)
-    ms = _time_steps(planner, store, v_now, s_now, args.iterations)
+    _time_steps(planner, store, v_now, s_now, args.warmup, walk)
+    ms, prep_ms = _time_steps(planner, store, v_now, s_now, args.iterations, walk)
+    cold_ms = ms
+    if seeds is not None:  # the same steps without the DP prepared ahead (a first step)
+        cold_ms, _ = _time_steps(planner, store, v_now, s_now, args.iterations, walk,
+                                 prepare=False)
 
     # where the time goes (same inputs, each part alone)
     la = planner.route.lookahead(s_now) if planner.route is not None else None
     assert la is not None
     n_part = min(50, args.iterations)
     parts: dict[str, list[float]] = {"futures": [], "predict": [], "optimize": [],
-                                     "past": [], "seeds": []}
+                                     "past": [], "seeds": [], "seeds_dp": []}
     samples = planner.past.sample(store, s_now).samples
     latest = latest_window(store, s_now)
-    for _ in range(n_part):
+    for k in range(n_part):
         t0 = time.perf_counter()
         fs = planner.future_sampler.sample(v_now, planner.config.v_target, la)
         t1 = time.perf_counter()
@@ -124,9 +132,14 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         t3 = time.perf_counter()
         sample_primitives(store, s_now)
         t4 = time.perf_counter()
-        if seeds is not None:
-            seeds.futures(v_now, planner.config.v_target, la.theta, la.v_limit)
-        parts["seeds"].append((time.perf_counter() - t4) * 1e3)
+        if seeds is not None:  # on look-aheads not solved yet: the DP, then its rollout
+            la_k = walk.lookahead(walk.k + 1 + k)
+            t4 = time.perf_counter()
+            seeds.prepare(v_now, planner.config.v_target, la_k.theta)
+            t5 = time.perf_counter()
+            seeds.futures(v_now, planner.config.v_target, la_k.theta, la_k.v_limit)
+            parts["seeds_dp"].append((t5 - t4) * 1e3)
+            parts["seeds"].append((time.perf_counter() - t5) * 1e3)
         parts["futures"].append((t1 - t0) * 1e3)
         parts["predict"].append((t2 - t1) * 1e3)
         parts["optimize"].append((t3 - t2) * 1e3)
@@ -141,6 +154,9 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         "mean_ms": float(ms.mean()),
         "max_ms": float(ms.max()),
         "refresh_ms": refresh_ms,
+        "prepare_p50_ms": _percentile(prep_ms, 50),
+        "cold_p50_ms": _percentile(cold_ms, 50),
+        "cold_p99_ms": _percentile(cold_ms, 99),
     }
     for key, vals in parts.items():
         figures[f"{key}_p50_ms"] = _percentile(np.array(vals), 50)
@@ -152,16 +168,48 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         naive_planner = Planner(naive, RouteTracker(route), futures=FutureConfig(x=x),
                                 seeds=seeds)
         naive_planner.plan(0.0, store, v_now, s_now=s_now)
-        naive_ms = _time_steps(naive_planner, store, v_now, s_now, args.naive_iterations)
+        naive_ms, _ = _time_steps(naive_planner, store, v_now, s_now, args.naive_iterations,
+                                  Walk(naive_planner.route, s_now))
         figures["naive_p50_ms"] = _percentile(naive_ms, 50)
         figures["speedup_vs_naive"] = figures["naive_p50_ms"] / float(figures["p50_ms"])
     return figures
 
 
-def _time_steps(planner: Any, store: Any, v_now: float, s_now: float, n: int) -> np.ndarray:
+class Walk:
+    """Look-aheads 50 m apart along the bench's route, as a drive meets them (the seeds'
+    DP then has a new look-ahead every step, as on the road; one look-ahead planned again
+    and again would hit its solved DP every time)."""
+
+    def __init__(self, route: Any, s0: float, n: int = 300) -> None:
+        self.route, self.s0, self.n, self.k = route, float(s0), int(n), 0
+
+    def lookahead(self, k: int) -> Any:
+        from gateway.features import DS
+
+        return self.route.lookahead(self.s0 + DS * (k % self.n))
+
+    def next(self) -> tuple[Any, Any]:
+        """(this step's look-ahead, the next one's)."""
+        self.k += 1
+        return self.lookahead(self.k - 1), self.lookahead(self.k)
+
+
+def _time_steps(planner: Any, store: Any, v_now: float, s_now: float, n: int, walk: Walk,
+                prepare: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Step times [ms] (n,) and, with ``prepare``, the times of the work each step leaves
+    for the drive to the next point (``Planner.prepare``, as the planner process does
+    after answering)."""
+    from gateway.features import DS
+
     ms = np.empty(n)
+    prep = np.zeros(n)
+    vt = planner.config.v_target
     for k in range(n):
+        la, la_next = walk.next()
         t0 = time.perf_counter()
-        planner.plan(0.01 * k, store, v_now, s_now=s_now)
-        ms[k] = (time.perf_counter() - t0) * 1e3
-    return ms
+        plan = planner.plan(0.01 * k, store, v_now, s_now=s_now, lookahead=la)
+        t1 = time.perf_counter()
+        ms[k] = (t1 - t0) * 1e3
+        if prepare and planner.prepare(la_next, vt, plan.speed_at(s_now + DS)):
+            prep[k] = (time.perf_counter() - t1) * 1e3
+    return ms, prep

@@ -422,19 +422,15 @@ def _grid(model: DrivelineModel, cfg: PccConfig, v0: float, v_target: float,
     return vg, pen, term
 
 
-def paper_cost_members(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float,
-                       v_target: float, time_prices: tuple[float, ...] = (),
-                       cache: StageCache | None = None
-                       ) -> tuple[np.ndarray, np.ndarray, Rollout]:
-    """The paper-cost DP's members, solved in one pass and rolled out from ``v0``: the
-    Lagrange multipliers (n_multipliers,), the quadratic tracking weight of every member
-    (B,) and the rollouts (B members, l_f stages). Each member is a physically sensible
-    3 km speed profile for a different trade of fuel against speed. ``time_prices``
-    [L/s] add members after those that price time instead (``fuel + lambda dt``).
-    With ``cache`` the grid goes through the target instead of the present speed (the
-    same grid every step) and the stage transitions are kept for the next look-ahead."""
+def member_problem(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float,
+                   v_target: float, time_prices: tuple[float, ...] = (),
+                   anchored: bool = False) -> tuple[np.ndarray, np.ndarray, DpProblem]:
+    """The paper-cost DP's members on one look-ahead: the Lagrange multipliers
+    (n_multipliers,), the quadratic tracking weight of every member (B,) and the problem
+    (see :func:`paper_cost_members`). ``v0`` only places the grid (``anchored``: through
+    the target instead, the same grid every step while ``v0`` is inside the window)."""
     vg, pen, term = _grid(model, cfg, v0, v_target,
-                          anchor=None if cache is None else float(v_target))
+                          anchor=float(v_target) if anchored else None)
     n = theta.shape[0]
     mus = multipliers(cfg.n_multipliers)
     kap = np.asarray(cfg.tracking_weights, dtype=np.float64)
@@ -450,6 +446,22 @@ def paper_cost_members(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray,
                    lam=lam, terminal=terminal, penalty=pen, w_fuel=cfg.w1,
                    ds=cfg.ds, max_dv=cfg.max_dv, accel_penalty=cfg.accel_penalty, q=q,
                    v_ref=float(v_target))
+    return mus, q, pb
+
+
+def paper_cost_members(model: DrivelineModel, cfg: PccConfig, theta: np.ndarray, v0: float,
+                       v_target: float, time_prices: tuple[float, ...] = (),
+                       cache: StageCache | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, Rollout]:
+    """The paper-cost DP's members, solved in one pass and rolled out from ``v0``: the
+    Lagrange multipliers (n_multipliers,), the quadratic tracking weight of every member
+    (B,) and the rollouts (B members, l_f stages). Each member is a physically sensible
+    3 km speed profile for a different trade of fuel against speed. ``time_prices``
+    [L/s] add members after those that price time instead (``fuel + lambda dt``).
+    With ``cache`` the grid goes through the target instead of the present speed (the
+    same grid every step) and the stage transitions are kept for the next look-ahead."""
+    mus, q, pb = member_problem(model, cfg, theta, v0, v_target, time_prices,
+                                anchored=cache is not None)
     return mus, q, rollout(model, solve_dp(model, pb, cache=cache), v0)
 
 

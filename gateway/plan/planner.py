@@ -227,6 +227,21 @@ class Planner:
                           "route_state": la.state.value, "s_route": float(la.s_route)})
         return PlanStep(plan, fs, pred)
 
+    def prepare(self, lookahead: LookAhead, v_target: float, v_next: float,
+                mass_kg: float | None = None) -> bool:
+        """Work for the next step that does not need its measurements, done while the
+        truck drives there: the physics seeds' DP on ``lookahead`` (the road from the next
+        planning point; ``v_next`` the speed expected there). The next :meth:`step` on
+        that look-ahead then only rolls it out; on any other it solves as usual, with the
+        same result either way. False when there is nothing to prepare."""
+        if self.seeds is None or lookahead.state not in (RouteState.ON_ROUTE,
+                                                         RouteState.NEAR_END):
+            return False
+        if not (np.isfinite(v_target) and np.isfinite(v_next)):
+            return False
+        self.seeds.prepare(float(v_next), float(v_target), lookahead.theta, mass_kg)
+        return True
+
     def physics_costs(self, futures: np.ndarray, v0: float, v_target: float,
                        lam: float | None, mass_kg: float | None) -> np.ndarray:
         """(n,) every candidate's cost with the seed model's fuel instead of the

@@ -21,12 +21,14 @@ paper's (``PlanStepConfig.physics_seeds = False``).
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
-from gateway.plan.dp import DrivelineModel, StageCache
-from gateway.plan.pcc import MassModels, PccConfig, TimePrices, paper_cost_members
+from gateway.plan.dp import DpSolution, DrivelineModel, StageCache, rollout, solve_dp
+from gateway.plan.pcc import MassModels, PccConfig, TimePrices, member_problem
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,6 +48,11 @@ class SeedConfig:
     # nearly every distinct profile 24 do (18 against 22 after removing near
     # duplicates) in half the backward pass
     n_multipliers: int | None = 12
+    # solved look-aheads kept for reuse (:meth:`PhysicsSeeds.prepare` solves the next
+    # step's DP after a plan is out, so the step itself only rolls it out): the backward
+    # pass is 85-90 % of the seeds' time, and a solution is independent of the present
+    # speed on the anchored grid
+    solved_slots: int = 2
 
 
 def futures_from_speeds(v: np.ndarray, v0: float, theta: np.ndarray, ds: float
@@ -88,6 +95,9 @@ class PhysicsSeeds:
                                                                n_multipliers=c.n_multipliers)
         self.prices = TimePrices(self.dp.ds)
         self.cache = StageCache() if self.config.cache_stages else None
+        self._solved: OrderedDict[tuple[Any, ...], DpSolution] = OrderedDict()
+        self.solved = 0  # backward passes run
+        self.reused = 0  # look-aheads whose solution was already there (prepared)
 
     def model_at(self, mass_kg: float | None = None) -> DrivelineModel:
         """The seed model with the truck's reported mass (the configured one if None)."""
@@ -96,6 +106,40 @@ class PhysicsSeeds:
     def price(self, v_target: float, mass_kg: float | None = None) -> float:
         """The flat-road price of time [L/s] at ``v_target`` in the seed model."""
         return self.prices.get(self.model_at(mass_kg), v_target)
+
+    def _solution(self, model: DrivelineModel, v0: float, v_target: float,
+                  theta: np.ndarray, mass_kg: float | None) -> DpSolution:
+        """The members' DP on this look-ahead: reused when already solved (the problem
+        depends on the present speed only through its grid, which is in the key)."""
+        c = self.config
+        prices: tuple[float, ...] = ()
+        if c.time_price_factors:
+            lam = self.price(float(v_target), mass_kg)
+            prices = tuple(f * lam for f in c.time_price_factors)
+        _, _, pb = member_problem(model, self.dp, theta, float(v0), float(v_target), prices,
+                                  anchored=self.cache is not None)
+        key: tuple[Any, ...] = (id(model), float(model.mass_kg), float(v_target),
+                                pb.v_grid.tobytes(), pb.theta.tobytes(), pb.lam.tobytes())
+        sol = self._solved.get(key)
+        if sol is not None:
+            self.reused += 1
+            self._solved.move_to_end(key)
+            return sol
+        sol = solve_dp(model, pb, cache=self.cache)
+        self.solved += 1
+        if c.solved_slots > 0:
+            self._solved[key] = sol
+            while len(self._solved) > c.solved_slots:
+                self._solved.popitem(last=False)
+        return sol
+
+    def prepare(self, v0: float, v_target: float, theta: np.ndarray,
+                mass_kg: float | None = None) -> None:
+        """Solve the DP of a coming look-ahead now (``v0``: the speed expected there),
+        so that :meth:`futures` on it only rolls the solution out."""
+        model = self.model_at(mass_kg)
+        self._solution(model, v0, v_target, np.asarray(theta, dtype=np.float64).reshape(-1),
+                       mass_kg)
 
     def futures(self, v0: float, v_target: float, theta: np.ndarray,
                 v_limit: np.ndarray | None = None, mass_kg: float | None = None
@@ -106,12 +150,7 @@ class PhysicsSeeds:
         c = self.config
         model = self.model_at(mass_kg)
         theta = np.asarray(theta, dtype=np.float64).reshape(-1)
-        prices: tuple[float, ...] = ()
-        if c.time_price_factors:
-            lam = self.price(float(v_target), mass_kg)
-            prices = tuple(f * lam for f in c.time_price_factors)
-        _, _, ro = paper_cost_members(model, self.dp, theta, float(v0), float(v_target),
-                                      prices, self.cache)
+        ro = rollout(model, self._solution(model, v0, v_target, theta, mass_kg), float(v0))
         v = np.asarray(ro.v, dtype=np.float64)
         if v_limit is not None:
             v = np.minimum(v, np.asarray(v_limit, dtype=np.float64).reshape(1, -1))

@@ -51,7 +51,7 @@ from gateway.control.supervisor import (
     SupState,
 )
 from gateway.errors import EncodeError
-from gateway.features import L_H
+from gateway.features import DS, L_H
 from gateway.j1939 import pgns
 from gateway.j1939.address_claim import CLAIM_WAIT_S, AddressClaimer, Name
 from gateway.j1939.decode import DecodedMessage, FrameDecoder
@@ -172,6 +172,9 @@ class PlanRequest:
     lookahead: LookAhead | None = None  # the road ahead (None: the planner's own route)
     # the gross combination weight the truck's ECU reports (CVW), when fresh and plausible
     mass_kg: float | None = None
+    # the road from the next planning point (ds on): what the planner may prepare once
+    # this step's plan is out (prepare_next)
+    lookahead_next: LookAhead | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -274,6 +277,23 @@ def compute_plan(planner: Any, req: PlanRequest, clock: Callable[[], float] | No
         plan, err = None, f"planner error: {type(exc).__name__}: {exc}"
     dt = (clock() - t0) if clock is not None else 0.0
     return PlanOutcome(req, plan, err, dt)
+
+
+def prepare_next(planner: Any, outcome: PlanOutcome) -> bool:
+    """After ``outcome`` is delivered: let the planner do the next step's work that needs
+    no new measurement (``Planner.prepare``: the physics seeds' DP on the road from the
+    next planning point). Never raises: a failure here only means the next step does
+    that work itself. False when nothing was prepared."""
+    req = outcome.request
+    prep = getattr(planner, "prepare", None)
+    if prep is None or req.lookahead_next is None or outcome.plan is None:
+        return False
+    try:
+        v_next = outcome.plan.speed_at(req.s_now + DS)
+        return bool(prep(req.lookahead_next, req.v_target, v_next, req.mass_kg))
+    except Exception as exc:
+        log.debug("preparing the next planning step failed: %s: %s", type(exc).__name__, exc)
+        return False
 
 
 class GatewayCore:
@@ -475,10 +495,13 @@ class GatewayCore:
             self._plan_due = None
             return None
         self._request_seq += 1
-        la = self.tracker.lookahead(s_now) if self.tracker is not None else None
+        la = la_next = None
+        if self.tracker is not None:
+            la = self.tracker.lookahead(s_now)
+            la_next = self.tracker.lookahead(s_now + DS)
         req = PlanRequest(self._plan_due, s_now, self._planning_speed(s_now),
                           self.config.planner.target_speed_mps, self._planning_history(),
-                          self._request_seq, la, self.bus_mass_kg(self._plan_due))
+                          self._request_seq, la, self.bus_mass_kg(self._plan_due), la_next)
         self._plan_due = None
         return req
 
@@ -575,7 +598,12 @@ class GatewayCore:
             return None
         outcome = self.compute_plan(req)
         self.install_plan(t, outcome)
+        self.prepare_next(outcome)
         return outcome.plan
+
+    def prepare_next(self, outcome: PlanOutcome) -> bool:
+        """:func:`prepare_next` with this core's planner (after the plan is installed)."""
+        return self.planner is not None and prepare_next(self.planner, outcome)
 
     # -- send path -----------------------------------------------------------------------------
     def tick(self, t: float) -> TxFrame | None:

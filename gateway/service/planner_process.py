@@ -21,7 +21,13 @@ from typing import Any
 from gateway.errors import ModelError, NpcError
 from gateway.plan.road import Route, RouteTracker
 from gateway.service.config import GatewayConfig
-from gateway.service.core import PlanOutcome, PlanRequest, compute_plan, planner_from_config
+from gateway.service.core import (
+    PlanOutcome,
+    PlanRequest,
+    compute_plan,
+    planner_from_config,
+    prepare_next,
+)
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +93,9 @@ def _child(conn: Any, spec: PlannerSpec) -> None:
             return
         if req is None:
             return
-        conn.send(compute_plan(planner, req, time.perf_counter))
+        outcome = compute_plan(planner, req, time.perf_counter)
+        conn.send(outcome)
+        prepare_next(planner, outcome)  # while the truck drives to the next point
 
 
 class PlannerProcess:

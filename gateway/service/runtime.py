@@ -456,6 +456,8 @@ class GatewayRuntime:
                 core.install_plan(clock(), outcome)
                 outputs = core.drain_outputs()
             self._record_outputs(outputs)
+            if proc is None:  # a planner process prepares on its own, after answering
+                core.prepare_next(outcome)  # same thread as compute_plan, outside the lock
 
     # -- bus health --
     def _reconnect(self, backoff: float) -> float:

@@ -369,6 +369,31 @@ class FleetResult:
         return float(sum(t["distance_m"] for t in self.trips))
 
 
+def trip_params(spec: FleetSpec, trip: TripSpec) -> Any:
+    """The trip's truck as it drove: the series truck varied by its seed, its load and
+    the trip's conditions applied (what :func:`run_trip` simulates)."""
+    return trip_conditions(spec, trip).apply(_truck(spec, trip))
+
+
+def spec_from_dict(d: Mapping[str, Any]) -> FleetSpec:
+    """The :class:`FleetSpec` a manifest's ``"spec"`` holds (``FleetSpec.to_dict``)."""
+    try:
+        routes = tuple(RouteSpec(**{**r, "stretches": tuple(tuple(x) for x in r["stretches"])})
+                       for r in d["routes"])
+        trips = tuple(TripSpec(**t) for t in d["trips"])
+        return FleetSpec(str(d["name"]), int(d["seed"]), tuple(d["truck_seeds"]),
+                         float(d["vary_pct"]), routes, trips, tuple(d["driver_seeds"]),
+                         float(d.get("dt_s", 0.1)), float(d.get("world_k", 0.0)))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputFormatError(f"fleet manifest: spec is not a fleet spec: "
+                               f"{type(exc).__name__}: {exc}") from exc
+
+
+def trip_name(trip: TripSpec) -> str:
+    """A trip's file and manifest name."""
+    return f"trip_{trip.trip_id:02d}"
+
+
 def _truck(spec: FleetSpec, trip: TripSpec) -> Any:
     from replay.truck.params import TruckParams
 
@@ -392,7 +417,7 @@ def run_trip(
 
     wall0 = time.perf_counter()
     cond = trip_conditions(spec, trip)
-    params = cond.apply(_truck(spec, trip))
+    params = trip_params(spec, trip)
     road = trip_road(spec, trip)
     profile = style_profile(trip.style, spec.driver_seeds[trip.driver_id])
     pcc = None
@@ -414,7 +439,7 @@ def run_trip(
     series = decoded_series(
         TraceArrays.from_mapping(trace.arrays), params.gearbox.ratios, ecu_cfg, seed=trip.seed
     )
-    name = f"trip_{trip.trip_id:02d}"
+    name = trip_name(trip)
     files = _write_trip_files(spec, out_dir, name, series, trace.arrays, road, params, mcap,
                               excerpt_s)
     entry = _manifest_entry(trip, name, params, road, profile, trace.summary(), spec.dt_s)

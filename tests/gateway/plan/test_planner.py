@@ -139,6 +139,19 @@ def test_bench_plan_reports_test_double():
     assert 0 < figures["p50_ms"] <= figures["p99_ms"]
 
 
+def test_bench_plan_with_seeds_times_the_prepared_and_the_cold_step():
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    figures = run(parser.parse_args(["--candidates", "64", "--iterations", "6",
+                                     "--warmup", "1", "--test-double", "--seeds"]))
+    assert int(figures["seeds"]) >= 3
+    assert figures["prepare_p50_ms"] > 0 and figures["seeds_dp_p50_ms"] > 0
+    assert 0 < figures["cold_p50_ms"] <= figures["cold_p99_ms"]
+    plain = run(parser.parse_args(["--candidates", "64", "--iterations", "3",
+                                   "--warmup", "0", "--test-double"]))
+    assert plain["prepare_p50_ms"] == 0.0  # no seeds: nothing to prepare
+
+
 def test_bench_plan_with_shipped_model_measures_speedup_vs_naive():
     from gateway.plan.predict import default_model_dir
 

@@ -315,3 +315,64 @@ def test_the_price_of_time_is_computed_once_per_target_and_mass(monkeypatch):
     second = planner.plan(1.0, None, 22.0, s_now=5_000.0)
     assert calls == [] and np.array_equal(first.v, second.v)
     assert first.info["time_price"] == pytest.approx(real(MODEL, 22.0))
+
+
+def test_a_prepared_dp_gives_the_same_seeds_and_is_solved_once():
+    """``PhysicsSeeds.prepare`` solves a coming look-ahead's DP; ``futures`` on it then
+    only rolls it out, with exactly what solving it there would give."""
+    th = crest()
+    fresh = PhysicsSeeds(MODEL).futures(21.7, 22.0, th)
+    seeds = PhysicsSeeds(MODEL)
+    seeds.prepare(22.0, 22.0, th)  # expected speed there 22.0, the truck comes at 21.7
+    assert (seeds.solved, seeds.reused) == (1, 0)
+    np.testing.assert_array_equal(seeds.futures(21.7, 22.0, th), fresh)
+    assert (seeds.solved, seeds.reused) == (1, 1)
+    # another road, target or mass is a different problem: solved, not reused
+    seeds.futures(21.7, 22.0, -th)
+    seeds.futures(21.7, 21.0, th)
+    seeds.futures(21.7, 22.0, th, mass_kg=30_000.0)
+    assert (seeds.solved, seeds.reused) == (4, 1)
+    # a speed outside the window moves the grid: that solution is not the prepared one
+    seeds.prepare(22.0, 22.0, th)
+    far = PhysicsSeeds(MODEL).futures(12.0, 22.0, th)
+    np.testing.assert_array_equal(seeds.futures(12.0, 22.0, th), far)
+
+
+def test_the_solved_dps_kept_are_bounded():
+    from gateway.plan.seeds import SeedConfig
+
+    seeds = PhysicsSeeds(MODEL, SeedConfig(solved_slots=2))
+    for k in range(5):
+        seeds.prepare(22.0, 22.0, crest() * (1.0 + 0.1 * k))
+    assert len(seeds._solved) == 2 and seeds.solved == 5
+    none = PhysicsSeeds(MODEL, SeedConfig(solved_slots=0))
+    none.prepare(22.0, 22.0, crest())
+    none.futures(22.0, 22.0, crest())
+    assert (none.solved, none.reused) == (2, 0)
+
+
+def test_the_planner_prepares_the_next_step_with_the_same_plan():
+    st = filled_store()
+    route = _route()
+    fut = FutureConfig(x=8)
+    prepared = Planner(PhysicsTestDoublePredictor(), route, futures=fut,
+                       seeds=PhysicsSeeds(MODEL))
+    plain = Planner(PhysicsTestDoublePredictor(), route, futures=fut,
+                    seeds=PhysicsSeeds(MODEL))
+    s0 = float(st.s_last)
+    for k in range(4):
+        la = route.lookahead(s0 + DS * k)
+        a = prepared.plan(0.0, st, 22.0, s_now=s0, v_target=22.0, lookahead=la)
+        b = plain.plan(0.0, st, 22.0, s_now=s0, v_target=22.0, lookahead=la)
+        assert a.index == b.index
+        np.testing.assert_array_equal(a.v, b.v)
+        assert prepared.prepare(route.lookahead(s0 + DS * (k + 1)), 22.0, a.speed_at(s0 + DS))
+    assert prepared.seeds is not None and plain.seeds is not None
+    assert (prepared.seeds.solved, prepared.seeds.reused) == (5, 3)
+    assert (plain.seeds.solved, plain.seeds.reused) == (4, 0)
+    # nothing to prepare: no seeds, off the route, or no finite speed
+    paper = Planner(PhysicsTestDoublePredictor(), route, futures=fut,
+                    config=PlanStepConfig(physics_seeds=False), seeds=PhysicsSeeds(MODEL))
+    assert not paper.prepare(route.lookahead(s0), 22.0, 22.0)
+    assert not prepared.prepare(route.lookahead(-5_000.0), 22.0, 22.0)
+    assert not prepared.prepare(route.lookahead(s0), 22.0, float("nan"))

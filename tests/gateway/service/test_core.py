@@ -300,3 +300,65 @@ def test_physics_planners_plan_with_the_reported_mass():
         assert p.model.mass_kg == 20_000.0 and heavy.info["mass_kg"] == 40_000.0
         assert light.info["mass_kg"] == 20_000.0
         assert p.plan(0.0, None, 22.0, s_now=1000.0).info["mass_kg"] == 40_000.0
+
+
+def _installed(core: GatewayCore) -> list:
+    """Every plan the core installs, in order."""
+    plans: list = []
+    install = core.install_plan
+
+    def spy(t, outcome):  # type: ignore[no-untyped-def]
+        if outcome.plan is not None:
+            plans.append(outcome.plan)
+        return install(t, outcome)
+
+    core.install_plan = spy  # type: ignore[method-assign]
+    return plans
+
+
+def test_each_step_prepares_the_next_and_the_drive_is_unchanged(params, road):
+    """After a plan is installed the core lets the planner solve the next point's seed DP
+    (``prepare_next``); the next step then reuses it. The drive is the same to the bit
+    as one whose planner prepares nothing."""
+    from gateway.features import DS
+
+    core = make_core(road)
+    seen = _spy_requests(core)
+    plans = _installed(core)
+    run_closed_loop(make_rig(params, road), core, distance_m=1200)
+    assert core.planner is not None
+    seeds = core.planner.seeds
+    assert seeds is not None and len(plans) >= 10
+    for req, *_ in seen:
+        assert req.lookahead_next is not None
+        assert req.lookahead_next.s_route == pytest.approx(req.lookahead.s_route + DS)
+    assert seeds.reused >= len(plans) - 2  # every step but the first (and a restart)
+
+    plain = make_core(road)
+    assert plain.planner is not None
+    plain.planner.prepare = lambda *a, **k: False  # type: ignore[method-assign]
+    plain_plans = _installed(plain)
+    run_closed_loop(make_rig(params, road), plain, distance_m=1200)
+    assert plain.planner.seeds.reused == 0
+    assert [(p.index, p.v.tobytes(), p.f.tobytes()) for p in plans] == \
+        [(p.index, p.v.tobytes(), p.f.tobytes()) for p in plain_plans]
+
+
+def test_a_failing_prepare_never_reaches_the_gateway(road):
+    from types import SimpleNamespace
+
+    from gateway.service.core import PlanOutcome, PlanRequest, prepare_next
+
+    core = make_core(road)
+    assert core.tracker is not None
+    req = PlanRequest(1.0, 0.0, 22.0, 22.0, core.store.arrays(), 1,
+                      core.tracker.lookahead(0.0), None, core.tracker.lookahead(50.0))
+
+    class Broken:
+        def prepare(self, *a, **k):  # type: ignore[no-untyped-def]
+            raise RuntimeError("boom")
+
+    plan = SimpleNamespace(speed_at=lambda s: 22.0)
+    assert not prepare_next(Broken(), PlanOutcome(req, plan, None))  # type: ignore[arg-type]
+    assert not prepare_next(object(), PlanOutcome(req, plan, None))  # type: ignore[arg-type]
+    assert not prepare_next(Broken(), PlanOutcome(req, None, "failed"))
