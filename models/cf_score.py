@@ -45,10 +45,7 @@ def score(checkpoint: Path | str, ws: Any, cf: CfSet, split: str = "val",
         states = states[:max_states]
     if states.size == 0:
         raise InputFormatError(f"the counterfactual set has no {split} states")
-    st = torch.from_numpy(states)
-    f, m = t.fuel[st], t.valid[st].float()
-    d = f - (f * m).sum(1, keepdim=True) / m.sum(1, keepdim=True).clamp(min=1.0)
-    var = float(((d ** 2) * m).sum() / m.sum().clamp(min=1.0))
+    var = t.true_variance(torch.from_numpy(states))
     err = evaluate_cf_loss(model, TensorWindows(ws, ck.norm, cpu), t, states, 32, Dist())
     return {"model": str(checkpoint), "split": split, "states": int(states.size),
             "cf_mse": err, "true_variance": var, "unexplained": err / var}

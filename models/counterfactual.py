@@ -179,7 +179,6 @@ def build(ws: Any, data_dir: Path | str, cfg: CfConfig | None = None,
     windows, futs, targs, valid = [], [], [], []
     skipped: dict[str, int] = {}
     outside = 0  # states outside the planner's speed window
-    split = np.array([t["split"] for t in ws.trips], dtype=object)
     for ti, info in enumerate(ws.trips):
         if info["split"] not in cfg.splits:
             continue
@@ -226,7 +225,7 @@ def build(ws: Any, data_dir: Path | str, cfg: CfConfig | None = None,
     w = np.concatenate(windows)
     meta = {"format": FORMAT, "config": asdict(cfg), "states": int(w.size), "k": k,
             "valid_share": float(np.concatenate(valid).mean()),
-            "by_split": {s: int(np.sum(split[ws.trip_index[w]] == s)) for s in cfg.splits},
+            "by_split": {s: int(ws.split_mask(s)[w].sum()) for s in cfg.splits},
             "skipped_trips": skipped, "outside_speed_window": outside,
             "windows_hash": ws.digest(),
             "data": str(data_dir), "time_s": round(time.perf_counter() - t0, 1)}

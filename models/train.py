@@ -31,8 +31,8 @@ import torch.distributed as dist
 from torch import nn
 
 from gateway.errors import ConfigError, InputFormatError, NpcError
-from gateway.features import I_A, I_F, I_S, I_T, I_THETA, I_V
-from gateway.plan.predict import Normalization
+from gateway.features import I_F, I_S, I_T
+from gateway.plan.predict import KNOWN_IDX, Normalization
 from models.baselines import build_model
 from models.checkpoint import Checkpoint, save_checkpoint
 from models.config import ModelConfig, TrainConfig, config_for
@@ -113,9 +113,9 @@ class CfTensors:
 
     def __init__(self, cf: Any, ws: WindowSet, norm: Normalization,
                  device: torch.device) -> None:
-        known = [I_V, I_A, I_THETA]
         lo = torch.tensor(norm.lo, dtype=torch.float32)
         span = torch.tensor(norm.span, dtype=torch.float32)
+        known = torch.from_numpy(KNOWN_IDX)
         self.k = int(cf.valid.shape[1])
         self.window = torch.from_numpy(cf.window).long().to(device)
         self.futures = ((torch.from_numpy(cf.futures).float() - lo[known]) / span[known]
@@ -123,11 +123,9 @@ class CfTensors:
         self.fuel = ((torch.from_numpy(cf.target[..., 2]).float() - lo[I_F]) / span[I_F]
                      ).mean(-1).to(device)  # (N, K): mean normalised fuel per segment
         self.valid = torch.from_numpy(cf.valid).to(device)
-        split = np.array([t["split"] for t in ws.trips], dtype=object)[
-            ws.trip_index[cf.window]]
         several = cf.valid.sum(axis=1) >= 2  # a difference needs two candidates
-        self.train = np.flatnonzero((split == "train") & several)
-        self.val = np.flatnonzero((split == "val") & several)
+        self.train = np.flatnonzero(ws.split_mask("train")[cf.window] & several)
+        self.val = np.flatnonzero(ws.split_mask("val")[cf.window] & several)
 
     def rows(self, data: TensorWindows, states: torch.Tensor
              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -138,16 +136,23 @@ class CfTensors:
         return (sets, inverse.repeat_interleave(self.k), latest.repeat_interleave(self.k, 0),
                 fut.reshape(-1, *fut.shape[2:]))
 
-    def loss(self, out: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
-        """Mean squared error of the candidates' fuel differences from their state's mean
-        (feasible candidates only) of ``out`` (B*K, l_f, 3), predicted against true."""
-        pred = out[..., 2].mean(-1).reshape(-1, self.k)  # (B, K)
+    def _spread(self, pred: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+        """Mean over the feasible candidates of ``states`` of the squared error of their
+        fuel differences from their state's mean, ``pred`` (B, K) against true."""
         true = self.fuel[states]
-        m = self.valid[states].to(pred.dtype)
+        m = self.valid[states].to(true.dtype)
         n = m.sum(1, keepdim=True).clamp(min=1.0)
         d_pred = pred - (pred * m).sum(1, keepdim=True) / n
         d_true = true - (true * m).sum(1, keepdim=True) / n
         return (((d_pred - d_true) ** 2) * m).sum() / m.sum().clamp(min=1.0)
+
+    def loss(self, out: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+        """The counterfactual loss of model output ``out`` (B*K, l_f, 3) on ``states``."""
+        return self._spread(out[..., 2].mean(-1).reshape(-1, self.k), states)
+
+    def true_variance(self, states: torch.Tensor) -> float:
+        """The loss of predicting no difference: the true differences' variance."""
+        return float(self._spread(torch.zeros_like(self.fuel[states]), states))
 
 
 @torch.no_grad()

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from gateway.errors import ConfigError
+from gateway.features import DS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -184,8 +185,6 @@ class Walk:
         self.route, self.s0, self.n, self.k = route, float(s0), int(n), 0
 
     def lookahead(self, k: int) -> Any:
-        from gateway.features import DS
-
         return self.route.lookahead(self.s0 + DS * (k % self.n))
 
     def next(self) -> tuple[Any, Any]:
@@ -199,8 +198,6 @@ def _time_steps(planner: Any, store: Any, v_now: float, s_now: float, n: int, wa
     """Step times [ms] (n,) and, with ``prepare``, the times of the work each step leaves
     for the drive to the next point (``Planner.prepare``, as the planner process does
     after answering)."""
-    from gateway.features import DS
-
     ms = np.empty(n)
     prep = np.zeros(n)
     vt = planner.config.v_target

@@ -107,11 +107,13 @@ class PhysicsSeeds:
         """The flat-road price of time [L/s] at ``v_target`` in the seed model."""
         return self.prices.get(self.model_at(mass_kg), v_target)
 
-    def _solution(self, model: DrivelineModel, v0: float, v_target: float,
-                  theta: np.ndarray, mass_kg: float | None) -> DpSolution:
-        """The members' DP on this look-ahead: reused when already solved (the problem
-        depends on the present speed only through its grid, which is in the key)."""
+    def _solution(self, v0: float, v_target: float, theta: np.ndarray,
+                  mass_kg: float | None) -> tuple[DrivelineModel, DpSolution]:
+        """(the model at ``mass_kg``, the members' DP on this look-ahead): reused when
+        already solved (the problem depends on the present speed only through its grid,
+        which is in the key)."""
         c = self.config
+        model = self.model_at(mass_kg)
         prices: tuple[float, ...] = ()
         if c.time_price_factors:
             lam = self.price(float(v_target), mass_kg)
@@ -124,22 +126,20 @@ class PhysicsSeeds:
         if sol is not None:
             self.reused += 1
             self._solved.move_to_end(key)
-            return sol
+            return model, sol
         sol = solve_dp(model, pb, cache=self.cache)
         self.solved += 1
         if c.solved_slots > 0:
             self._solved[key] = sol
             while len(self._solved) > c.solved_slots:
                 self._solved.popitem(last=False)
-        return sol
+        return model, sol
 
     def prepare(self, v0: float, v_target: float, theta: np.ndarray,
                 mass_kg: float | None = None) -> None:
         """Solve the DP of a coming look-ahead now (``v0``: the speed expected there),
         so that :meth:`futures` on it only rolls the solution out."""
-        model = self.model_at(mass_kg)
-        self._solution(model, v0, v_target, np.asarray(theta, dtype=np.float64).reshape(-1),
-                       mass_kg)
+        self._solution(v0, v_target, np.asarray(theta, dtype=np.float64).reshape(-1), mass_kg)
 
     def futures(self, v0: float, v_target: float, theta: np.ndarray,
                 v_limit: np.ndarray | None = None, mass_kg: float | None = None
@@ -148,9 +148,9 @@ class PhysicsSeeds:
         road's speed limit (``v_limit`` (l_f,), as the sampled candidates are); the DP
         at ``mass_kg`` (the ECU's estimate) when given."""
         c = self.config
-        model = self.model_at(mass_kg)
         theta = np.asarray(theta, dtype=np.float64).reshape(-1)
-        ro = rollout(model, self._solution(model, v0, v_target, theta, mass_kg), float(v0))
+        model, sol = self._solution(v0, v_target, theta, mass_kg)
+        ro = rollout(model, sol, float(v0))
         v = np.asarray(ro.v, dtype=np.float64)
         if v_limit is not None:
             v = np.minimum(v, np.asarray(v_limit, dtype=np.float64).reshape(1, -1))

@@ -110,6 +110,9 @@ def test_the_loss_sees_differences_only_and_ignores_infeasible_candidates(ws, cf
     wrong = out.clone()
     wrong[::t.k, :, 2] += 0.1  # the first candidate of every state predicted too dear
     assert float(t.loss(wrong, states)) > 1e-4
+    # predicting no difference at all costs the true differences' variance
+    assert float(t.loss(torch.zeros_like(out), states)) == pytest.approx(
+        t.true_variance(states)) and t.true_variance(states) > 0
     t.valid[states, 0] = False  # ... but it is not feasible: not counted
     assert float(t.loss(wrong, states)) == pytest.approx(0.0, abs=1e-10)
 
