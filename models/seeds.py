@@ -32,6 +32,7 @@ class SeedRun:
     out: Path
     train: TrainConfig
     model: ModelConfig
+    counterfactual: Path | None = None  # models.counterfactual set of the same windows
 
 
 def run_one(run: SeedRun) -> dict[str, Any]:
@@ -41,7 +42,13 @@ def run_one(run: SeedRun) -> dict[str, Any]:
     from models.train import train
 
     ws = load_windows(run.data, DatasetConfig(stride=run.stride))
-    summary = train(run.kind, ws, run.work, run.train, run.model, progress=False)
+    cf = None
+    if run.counterfactual is not None:
+        from models.counterfactual import CfSet
+
+        cf = CfSet.load(run.counterfactual)
+    summary = train(run.kind, ws, run.work, run.train, run.model, progress=False,
+                    counterfactual=cf)
     export_path(run.work / "model.pt", run.out)
     keep = ("epochs_run", "best_epoch", "best_val_loss", "final_train_loss", "stopped")
     return {"kind": run.kind, "seed": run.train.seed,
@@ -50,10 +57,12 @@ def run_one(run: SeedRun) -> dict[str, Any]:
 
 def seed_runs(seeds: list[int], kinds: list[str], data: Path, stride: int, work: Path,
               out: Path, train: TrainConfig, models: dict[str, ModelConfig],
-              limits: dict[str, float]) -> list[SeedRun]:
+              limits: dict[str, float],
+              counterfactual: Path | None = None) -> list[SeedRun]:
     """Every (seed, kind) task, seed-major."""
     return [SeedRun(kind, data, stride, work / f"seed-{s}" / kind, out / f"seed-{s}" / kind,
-                    replace(train, seed=s, time_limit_s=limits[kind]), models[kind])
+                    replace(train, seed=s, time_limit_s=limits[kind]), models[kind],
+                    counterfactual)
             for s in seeds for kind in kinds]
 
 

@@ -57,6 +57,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=0,
                     help="torch threads per seed run (default: CPUs / --jobs); part of "
                          "each run's spec, so results do not depend on the executor")
+    ap.add_argument("--counterfactual", type=Path, default=None, metavar="FILE",
+                    help="counterfactual candidates of the same windows (python -m "
+                         "models.counterfactual): every model adds their fuel-difference "
+                         "loss (npc train --counterfactual)")
+    ap.add_argument("--counterfactual-weight", type=float,
+                    default=TrainConfig().counterfactual_weight)
     ap.add_argument("--set", dest="overrides", action="append", default=[],
                     metavar="FIELD=VALUE",
                     help="model config field, for every model whose config has it")
@@ -71,20 +77,24 @@ def main(argv: list[str] | None = None) -> int:
     ws = load_windows(args.data, DatasetConfig(stride=args.stride))
     log.info("data: %s", json.dumps(ws.summary()["splits"]))
     total_share = sum(SHARE[k] for k in args.models)
+    cf = _counterfactual(args.counterfactual)
     for kind in args.models:
         limit = args.budget * SHARE[kind] / total_share
         if not args.skip_train:
-            tcfg = TrainConfig(epochs=args.epochs, time_limit_s=limit)
+            tcfg = TrainConfig(epochs=args.epochs, time_limit_s=limit,
+                               counterfactual_weight=args.counterfactual_weight)
             train(kind, ws, args.work / kind, tcfg, _model_config(kind, args.overrides),
-                  progress=not args.no_progress)
+                  progress=not args.no_progress, counterfactual=cf)
         export_path(args.work / kind / "model.pt", args.out / kind)
     results = evaluate(args.out, args.data)
     (args.out / "table1.json").write_text(json.dumps(results, indent=2) + "\n")
     how = (f"exported from the checkpoints in {args.work} (`--skip-train`)" if args.skip_train
            else f"in {time.monotonic() - t0:.0f} s")
+    cf_args = (f" --counterfactual {args.counterfactual} --counterfactual-weight "
+               f"{args.counterfactual_weight:g}" if args.counterfactual else "")
     lines = ["# Shipped models: training summary", "",
              f"Built by `python -m models.ship --data {args.data} --out {args.out} --budget "
-             f"{args.budget:.0f} --stride {args.stride}` {how}.", "",
+             f"{args.budget:.0f} --stride {args.stride}{cf_args}` {how}.", "",
              "```", format_table(results), "```", ""]
     for kind in args.models:
         s = json.loads((args.out / kind / "summary.json").read_text())
@@ -99,6 +109,15 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "TRAINING.md").write_text("\n".join(lines))
     print(format_table(results))
     return 0
+
+
+def _counterfactual(path: Path | None) -> object | None:
+    """The counterfactual set at ``path`` (checked against the windows by ``train``)."""
+    if path is None:
+        return None
+    from models.counterfactual import CfSet
+
+    return CfSet.load(path)
 
 
 def _model_config(kind: str, overrides: list[str]) -> ModelConfig:
@@ -133,8 +152,11 @@ def _main_seeds(args: argparse.Namespace) -> int:
     total_share = sum(SHARE[k] for k in args.models)
     limits = {k: args.budget * SHARE[k] / total_share for k in args.models}
     models = {k: _model_config(k, args.overrides) for k in args.models}
+    _counterfactual(args.counterfactual)  # a bad file fails here, not in every task
     runs = seed_runs(args.seeds, args.models, args.data, args.stride, args.work, args.out,
-                     TrainConfig(epochs=args.epochs, threads=threads), models, limits)
+                     TrainConfig(epochs=args.epochs, threads=threads,
+                                 counterfactual_weight=args.counterfactual_weight),
+                     models, limits, args.counterfactual)
     log.info("%d seed runs on %s", len(runs), spec.describe())
     for r in run_seeds(runs, spec):
         log.info("seed %d %s: %s", r["seed"], r["kind"], json.dumps(r))

@@ -7,7 +7,12 @@ truck's own cruise control at the same set speed, and by the physics-model PCC b
 (``gateway.plan.pcc``: spec-sheet model, the operator's 40 t as its mass). Writes
 ``npc.mcap``, ``cc.mcap``, ``pcc.mcap``, ``summary.json`` and ``comparison.png``
 (altitude, speed, torque and cumulative fuel over distance for each, like the paper's
-Fig. 7).
+Fig. 7). Cruise control also drives at the set speed whose mean speed equals NPC's
+(``cc_equal_speed``, found in a few ~2 s runs, not recorded): CC runs over its set speed
+on descents, so at the same set speed it is faster than NPC, and fuel at equal mean
+speed is the figure that does not reward driving slower. ``comparison.meets_target``
+is the product's claim at the same set speed: at least 2 % less fuel than CC at a mean
+speed within 0.2 m/s of CC's (or faster).
 
 * Simulated time (default): truck and gateway in one process (``replay.eval.closed_loop``).
 * ``realtime=True``: truck (``npc sim --realtime``) and gateway (``npc run``) as separate
@@ -170,6 +175,51 @@ def run_cc(out: Path, distance: float, label: str,
     return s, cc.series.arrays()
 
 
+EQUAL_SPEED_TOL_MPS = 0.02  # how close the equal-speed cruise control's mean speed gets
+TARGET_SAVING_PCT = 2.0  # the product's claim: at least this much less fuel than CC ...
+TARGET_SPEED_TOL_MPS = 0.2  # ... at a mean speed within this of CC's (or faster)
+
+
+def cc_mean_speed(distance: float, set_speed: float) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The truck alone on its cruise control at ``set_speed`` (no recording): summary
+    and series."""
+    from replay.eval.closed_loop import run_closed_loop
+    from replay.truck.scenarios import demo_route
+
+    cc = run_closed_loop(_rig(_truck(), demo_route(), set_speed), None, distance_m=distance,
+                         record_decoded=False)
+    return cc.summary(), cc.series.arrays()
+
+
+def run_cc_equal_speed(distance: float, mean_speed: float, cc_at_target: dict[str, Any],
+                       max_runs: int = 6) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Cruise control at the set speed whose mean speed on this drive equals
+    ``mean_speed`` (NPC's): fuel compared at equal mean speed, the reading rule of
+    Table II. CC's mean speed rises monotonically with its set speed; the secant
+    method from the run at the target set speed finds it in 2-4 runs of ~2 s."""
+    pts = [(TARGET_MPS, cc_at_target["mean_speed_mps"])]
+    set_v = TARGET_MPS + (mean_speed - pts[0][1])
+    best: tuple[float, dict[str, Any], dict[str, Any]] | None = None
+    for _ in range(max_runs):
+        s, series = cc_mean_speed(distance, set_v)
+        pts.append((set_v, s["mean_speed_mps"]))
+        if best is None or abs(s["mean_speed_mps"] - mean_speed) < abs(
+                best[1]["mean_speed_mps"] - mean_speed):
+            best = (set_v, s, series)
+        if abs(s["mean_speed_mps"] - mean_speed) <= EQUAL_SPEED_TOL_MPS:
+            break
+        (x0, y0), (x1, y1) = pts[-2], pts[-1]
+        slope = (y1 - y0) / (x1 - x0) if abs(x1 - x0) > 1e-6 and abs(y1 - y0) > 1e-6 else 1.0
+        set_v = x1 + (mean_speed - y1) / max(slope, 0.2)
+    assert best is not None
+    set_v, s, series = best
+    s = {k: s[k] for k in ("fuel_l_per_100km", "fuel_l", "distance_m", "duration_s",
+                           "mean_speed_mps")}
+    s.update({"set_speed_mps": set_v, "runs": len(pts) - 1,
+              "controller": f"cruise control at {set_v * KMH:.1f} km/h (NPC's mean speed)"})
+    return s, series
+
+
 # -- separate processes in real time ----------------------------------------------------------
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -304,18 +354,20 @@ def plot_comparison(series: dict[str, dict[str, np.ndarray]], path: Path, title:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
-    styles = {"npc": ("NPC", "tab:blue"), "cc": ("cruise control", "tab:orange"),
-              "pcc": ("PCC", "tab:green")}
-    for key, (label, color) in styles.items():
+    styles = {"npc": ("NPC", "tab:blue", "-"), "cc": ("cruise control", "tab:orange", "-"),
+              "pcc": ("PCC", "tab:green", "-"),
+              "cc_equal_speed": ("cruise control, NPC's mean speed", "tab:orange", ":")}
+    for key, (label, color, ls) in styles.items():
         d = series.get(key) or {}
         if "s" not in d or len(d["s"]) == 0:
             continue
         s = np.asarray(d["s"]) / 1000.0
         if key == "cc" or "npc" not in series:
             axes[0].plot(s, d["altitude_m"], color="0.3")
-        axes[1].plot(s, np.asarray(d["v"]) * KMH, label=label, color=color, lw=1.2)
-        axes[2].plot(s, d["torque_pct"], label=label, color=color, lw=0.8)
-        axes[3].plot(s, d["fuel_l"], label=label, color=color, lw=1.2)
+        axes[1].plot(s, np.asarray(d["v"]) * KMH, label=label, color=color, lw=1.2, ls=ls)
+        if key != "cc_equal_speed":  # torque: three lines are already dense
+            axes[2].plot(s, d["torque_pct"], label=label, color=color, lw=0.8)
+        axes[3].plot(s, d["fuel_l"], label=label, color=color, lw=1.2, ls=ls)
     axes[0].set_ylabel("altitude [m]")
     axes[1].set_ylabel("speed [km/h]")
     axes[2].set_ylabel("torque [%]")
@@ -331,13 +383,20 @@ def plot_comparison(series: dict[str, dict[str, np.ndarray]], path: Path, title:
     plt.close(fig)
 
 
-def compare(npc: dict[str, Any], cc: dict[str, Any], pcc: dict[str, Any] | None = None
-            ) -> dict[str, Any]:
+def compare(npc: dict[str, Any], cc: dict[str, Any], pcc: dict[str, Any] | None = None,
+            cc_equal: dict[str, Any] | None = None) -> dict[str, Any]:
     f_n, f_c = npc["fuel_l_per_100km"], cc["fuel_l_per_100km"]
     dv = npc["mean_speed_mps"] - cc["mean_speed_mps"]
-    out = {"fuel_saving_pct": (f_c - f_n) / f_c * 100.0 if f_c else math.nan,
+    saving = (f_c - f_n) / f_c * 100.0 if f_c else math.nan
+    out = {"fuel_saving_pct": saving,
            "speed_diff_mps": dv,
-           "npc_better": bool(f_n < f_c and dv >= -1.0)}
+           "npc_better": bool(f_n < f_c and dv >= -1.0),
+           # the claim at the same set speed: >= 2 % less fuel within 0.2 m/s (or faster)
+           "meets_target": bool(saving >= TARGET_SAVING_PCT and dv >= -TARGET_SPEED_TOL_MPS)}
+    if cc_equal is not None:
+        f_e = cc_equal["fuel_l_per_100km"]
+        out["fuel_saving_equal_speed_pct"] = (f_e - f_n) / f_e * 100.0 if f_e else math.nan
+        out["speed_diff_equal_speed_mps"] = npc["mean_speed_mps"] - cc_equal["mean_speed_mps"]
     if pcc is not None:
         f_p = pcc["fuel_l_per_100km"]
         out["fuel_saving_vs_pcc_pct"] = (f_p - f_n) / f_p * 100.0 if f_p else math.nan
@@ -354,7 +413,9 @@ def run_demo(out: Path, *, distance: float = 10_000.0, realtime: bool = False,
                        f"got {distance}")
     res = (run_realtime if realtime else run_fast)(out, distance, predictor, start_time_ns)
     series = res.pop("_series")
-    res["comparison"] = compare(res["npc"], res["cc"], res.get("pcc"))
+    res["cc_equal_speed"], series["cc_equal_speed"] = run_cc_equal_speed(
+        distance, res["npc"]["mean_speed_mps"], res["cc"])
+    res["comparison"] = compare(res["npc"], res["cc"], res.get("pcc"), res["cc_equal_speed"])
     res["route"] = {"name": "demo", "distance_m": distance, "truck": "default 40 t",
                     "target_speed_mps": TARGET_MPS}
     (out / "summary.json").write_text(json.dumps(_clean(res), indent=2) + "\n")
@@ -391,12 +452,24 @@ def format_comparison(res: dict[str, Any]) -> str:
         p = res["pcc"]
         lines.append(f"{'PCC':16s}{p['fuel_l_per_100km']:14.2f}{p['mean_speed_mps']:10.2f}"
                      f"{p['duration_s']:12.1f}")
+    if "cc_equal_speed" in res:
+        e = res["cc_equal_speed"]
+        lines.append(f"{'CC, equal speed':16s}{e['fuel_l_per_100km']:14.2f}"
+                     f"{e['mean_speed_mps']:10.2f}{e['duration_s']:12.1f}"
+                     f"  (set {e['set_speed_mps'] * KMH:.1f} km/h)")
     lines += [
         f"fuel saving {cmp_['fuel_saving_pct']:+.2f} %, mean speed "
         f"{cmp_['speed_diff_mps']:+.2f} m/s: "
         + ("NPC uses less fuel within 1 m/s of CC's mean speed" if cmp_["npc_better"]
            else "NPC does NOT beat cruise control on this drive"),
+        f"target (>= {TARGET_SAVING_PCT:g} % less fuel within {TARGET_SPEED_TOL_MPS:g} m/s "
+        f"of CC's mean speed, same set speed): "
+        + ("met" if cmp_["meets_target"] else "NOT met"),
     ]
+    if "fuel_saving_equal_speed_pct" in cmp_:
+        lines.append(f"at equal mean speed (CC set to NPC's mean speed): NPC fuel saving "
+                     f"{cmp_['fuel_saving_equal_speed_pct']:+.2f} %, mean speed "
+                     f"{cmp_['speed_diff_equal_speed_mps']:+.2f} m/s")
     if "fuel_saving_vs_pcc_pct" in cmp_:
         lines.append(f"against PCC: NPC fuel saving {cmp_['fuel_saving_vs_pcc_pct']:+.2f} %, "
                      f"mean speed {cmp_['speed_diff_vs_pcc_mps']:+.2f} m/s (PCC saves "

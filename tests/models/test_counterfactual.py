@@ -171,3 +171,22 @@ def test_the_command_builds_then_scores(fleet_dir, ws, tmp_path, capsys) -> None
                        "--holdout-truck", "none", "--split", "train"]) == 0
     (row,) = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert row["model"] == str(ckpt) and row["unexplained"] > 0
+
+
+def test_a_seed_run_trains_with_the_counterfactual_set(fleet_dir, tmp_path) -> None:
+    """``models.ship --seeds ... --counterfactual FILE``: each task loads the set and its
+    loss joins training (selection by the objective), for the windows the task loads."""
+    import json
+
+    from models.seeds import SeedRun, run_one
+
+    path = tmp_path / "cf.npz"
+    build(load_windows(fleet_dir, DatasetConfig(stride=4)), fleet_dir, CFG).save(path)
+    run = SeedRun("lstm", fleet_dir, 4, tmp_path / "work", tmp_path / "out",
+                  quick_train_config(epochs=1, counterfactual_batch=4), tiny_config("lstm"),
+                  counterfactual=path)
+    assert run_one(run)["epochs_run"] == 1
+    summary = json.loads((tmp_path / "work" / "train_summary.json").read_text())
+    assert summary["training"]["selected_by"] == "val_objective"
+    assert summary["data"]["counterfactual"]["batch"] == 4
+    assert (tmp_path / "out" / "step.onnx").is_file()

@@ -26,8 +26,20 @@ def test_demo_writes_recordings_summary_and_plot(tmp_path, capsys):
         assert 1490 < summary[run]["distance_m"] < 1600
     assert "TEST DOUBLE" in summary["npc"]["predictor"]
     assert summary["npc"]["tsc1_frames"] > 1000 and summary["npc"]["plans"] > 10
+    # cruise control at NPC's mean speed: the fuel comparison that does not reward slowness
+    eq, cmp_ = summary["cc_equal_speed"], summary["comparison"]
+    assert abs(eq["mean_speed_mps"] - summary["npc"]["mean_speed_mps"]) <= 0.05
+    assert 15.0 < eq["set_speed_mps"] < 30.0 and 1 <= eq["runs"] <= 6
+    assert cmp_["speed_diff_equal_speed_mps"] == pytest.approx(
+        summary["npc"]["mean_speed_mps"] - eq["mean_speed_mps"])
+    saving = (eq["fuel_l_per_100km"] - summary["npc"]["fuel_l_per_100km"]) \
+        / eq["fuel_l_per_100km"] * 100.0
+    assert cmp_["fuel_saving_equal_speed_pct"] == pytest.approx(saving)
+    assert cmp_["meets_target"] == (cmp_["fuel_saving_pct"] >= 2.0
+                                    and cmp_["speed_diff_mps"] >= -0.2)
     printed = capsys.readouterr().out
     assert "TEST DOUBLE" in printed and "cruise control" in printed
+    assert "at equal mean speed" in printed and "CC, equal speed" in printed
     assert json.loads(printed.strip().splitlines()[-1]) == summary
     # the recording is a gateway recording: plans and TSC1 frames replay from it
     from replay.eval.closed_loop import recorded_outputs
