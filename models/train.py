@@ -619,7 +619,8 @@ def run(args: argparse.Namespace) -> int:
     d = init_distributed()
     try:
         holdout = None if args.holdout_truck == "none" else args.holdout_truck
-        dcfg = DatasetConfig(stride=args.stride, holdout_truck=holdout, seed=args.seed)
+        split_seed = args.seed if args.split_seed is None else args.split_seed
+        dcfg = DatasetConfig(stride=args.stride, holdout_truck=holdout, seed=split_seed)
         if d.main:
             ws = load_windows(args.data, dcfg)
         if d.enabled:

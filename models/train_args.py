@@ -22,6 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup-epochs", type=int, default=t.warmup_epochs)
     p.add_argument("--patience", type=int, default=t.patience)
     p.add_argument("--seed", type=int, default=t.seed)
+    p.add_argument("--split-seed", type=int, default=None,
+                   help="trip shuffle of the train/val/test split (default: --seed); fix it "
+                        "to train seeds on one split, as models.ship --seeds does")
     p.add_argument("--threads", type=int, default=t.threads, help="0 = cores / processes")
     p.add_argument("--max-train-windows", type=int, default=0)
     p.add_argument("--time-limit", type=float, default=0.0, help="seconds, 0 = none")

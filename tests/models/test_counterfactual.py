@@ -190,3 +190,26 @@ def test_a_seed_run_trains_with_the_counterfactual_set(fleet_dir, tmp_path) -> N
     assert summary["training"]["selected_by"] == "val_objective"
     assert summary["data"]["counterfactual"]["batch"] == 4
     assert (tmp_path / "out" / "step.onnx").is_file()
+
+
+def test_train_seeds_on_one_split_with_the_set_built_on_it(fleet_dir, ws, cf, tmp_path,
+                                                           capsys) -> None:
+    """``npc train --seed 1 --split-seed 0``: another initialisation on the split the
+    counterfactual set was built from (``--seed`` alone also reshuffles the split)."""
+    from models.checkpoint import load_checkpoint
+    from models.train import main
+
+    path = tmp_path / "cf.npz"
+    cf.save(path)
+    out = tmp_path / "m"
+    rc = main(["--model", "nvformer", "--data", str(fleet_dir), "--stride", "4",
+               "--holdout-truck", "none", "--out", str(out), "--epochs", "1",
+               "--warmup-epochs", "1", "--batch-size", "64", "--threads", "1",
+               "--no-progress", "--set", "d_model=16", "--set", "n_heads=2",
+               "--seed", "1", "--split-seed", "0", "--counterfactual", str(path),
+               "--counterfactual-batch", "4"])
+    assert rc == 0
+    ckpt = load_checkpoint(out / "model.pt")
+    assert ckpt.data_summary["digest"] == ws.digest()
+    assert ckpt.data_summary["config"]["seed"] == 0
+    assert ckpt.train_summary["train_config"]["seed"] == 1
