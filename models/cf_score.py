@@ -22,7 +22,7 @@ from gateway.errors import InputFormatError
 from models.baselines import build_model
 from models.checkpoint import load_checkpoint
 from models.counterfactual import CfSet
-from models.dataset import DatasetConfig, load_windows
+from models.dataset import SPLITS, DatasetConfig, load_windows
 from models.train import CfTensors, Dist, TensorWindows, evaluate_cf_loss
 
 
@@ -38,13 +38,14 @@ def score(checkpoint: Path | str, ws: Any, cf: CfSet, split: str = "val",
     model.load_state_dict(ck.state_dict)
     cpu = torch.device("cpu")
     t = CfTensors(cf, ws, ck.norm, cpu)
-    states = {"train": t.train, "val": t.val}.get(split)
-    if states is None:
-        raise InputFormatError(f"split must be train or val, got {split!r}")
+    if split not in SPLITS:
+        raise InputFormatError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
+    states = t.states(split)
     if max_states:
         states = states[:max_states]
     if states.size == 0:
-        raise InputFormatError(f"the counterfactual set has no {split} states")
+        raise InputFormatError(f"the counterfactual set has no {split} states (build one "
+                               f"with models.counterfactual --splits {split})")
     var = t.true_variance(torch.from_numpy(states))
     err = evaluate_cf_loss(model, TensorWindows(ws, ck.norm, cpu), t, states, 32, Dist())
     return {"model": str(checkpoint), "split": split, "states": int(states.size),
@@ -59,7 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cf", type=Path, default=Path("data/counterfactual.npz"))
     p.add_argument("--stride", type=int, default=10, help="window stride, as for training")
     p.add_argument("--holdout-truck", default="auto")
-    p.add_argument("--split", default="val", help="states scored (train or val)")
+    p.add_argument("--split", default="val", choices=SPLITS,
+                   help="states scored (a set built with models.counterfactual --splits "
+                        "test holdout scores those)")
     p.add_argument("--max-states", type=int, default=0, help="0 = all")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

@@ -235,7 +235,7 @@ def build(ws: Any, data_dir: Path | str, cfg: CfConfig | None = None,
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m models.counterfactual --data DIR --out FILE``."""
-    from models.dataset import DatasetConfig, load_windows
+    from models.dataset import SPLITS, DatasetConfig, load_windows
 
     p = argparse.ArgumentParser(prog="models.counterfactual", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -247,12 +247,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lines", type=int, default=CfConfig().lines)
     p.add_argument("--seeds", type=int, default=CfConfig().seeds)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--splits", nargs="+", default=list(CfConfig().splits), choices=SPLITS,
+                   help="the splits whose windows give states (train val: for training; "
+                        "test holdout: to score ranking on data no model trained on)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     holdout = None if args.holdout_truck == "none" else args.holdout_truck
     ws = load_windows(args.data, DatasetConfig(stride=args.stride, holdout_truck=holdout))
     cf = build(ws, args.data, CfConfig(every=args.every, lines=args.lines, seeds=args.seeds,
-                                       seed=args.seed))
+                                       seed=args.seed, splits=tuple(args.splits)))
     cf.save(args.out)
     print(json.dumps({k: v for k, v in cf.meta.items() if k != "skipped_trips"}
                      | {"skipped_trips": len(cf.meta["skipped_trips"]), "out": str(args.out)}))

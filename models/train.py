@@ -123,9 +123,15 @@ class CfTensors:
         self.fuel = ((torch.from_numpy(cf.target[..., 2]).float() - lo[I_F]) / span[I_F]
                      ).mean(-1).to(device)  # (N, K): mean normalised fuel per segment
         self.valid = torch.from_numpy(cf.valid).to(device)
-        several = cf.valid.sum(axis=1) >= 2  # a difference needs two candidates
-        self.train = np.flatnonzero(ws.split_mask("train")[cf.window] & several)
-        self.val = np.flatnonzero(ws.split_mask("val")[cf.window] & several)
+        self._several = cf.valid.sum(axis=1) >= 2  # a difference needs two candidates
+        self._cf_window = cf.window
+        self._ws = ws
+        self.train = self.states("train")
+        self.val = self.states("val")
+
+    def states(self, split: str) -> np.ndarray:
+        """The states of ``split``'s windows that have two feasible candidates or more."""
+        return np.flatnonzero(self._ws.split_mask(split)[self._cf_window] & self._several)
 
     def rows(self, data: TensorWindows, states: torch.Tensor
              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

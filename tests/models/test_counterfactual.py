@@ -147,8 +147,13 @@ def test_score_says_how_much_of_the_candidates_differences_a_model_misses(ws, cf
     r = score(path, ws, cf, "train")
     assert r["states"] > 0 and r["true_variance"] > 0
     assert r["unexplained"] == pytest.approx(r["cf_mse"] / r["true_variance"])
-    with pytest.raises(InputFormatError, match="split"):
-        score(path, ws, cf, "test")
+    # any split the set was built with; a split it was not built with says how to get it
+    if cf.meta["by_split"]["test"]:
+        assert score(path, ws, cf, "test")["states"] > 0
+    with pytest.raises(InputFormatError, match="--splits holdout"):
+        score(path, ws, cf, "holdout")
+    with pytest.raises(InputFormatError, match="split must be one of"):
+        score(path, ws, cf, "bogus")
 
 
 def test_the_command_builds_then_scores(fleet_dir, ws, tmp_path, capsys) -> None:
