@@ -77,6 +77,10 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
                    help="gateway configuration override for every method that drives "
                         "through the gateway, as in npc run (e.g. planner.indifference=0); "
                         "repeatable")
+    p.add_argument("--from-runs", type=Path, nargs="+", default=None, metavar="DIR",
+                   help="drive nothing: read the table from the runs.csv of earlier "
+                        "`npc eval --out DIR` folders, a method's runs from the last DIR "
+                        "that has it (one method re-run joins the others' runs)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
@@ -92,6 +96,17 @@ def run(args: argparse.Namespace) -> int:
     """``npc eval``: check the options, build the evaluation, run it, print and write."""
     from replay.eval import table2 as ev
 
+    if args.from_runs:
+        from replay.eval.reread import reread
+
+        res = reread(args.from_runs, args.out,
+                     {"auto": 0, "linear": 1, "quadratic": 2}[args.fit],
+                     f"Table II (re-read from {len(args.from_runs)} evaluations)")
+        print(res.table)
+        print(f"wrote {args.out}/table.md, summary.json, runs.csv, sources.txt")
+        if args.json:
+            print(json.dumps(res.to_json()))
+        return 0
     cfg = _eval_config(args, ev)
     if args.sensitivity:
         sens = ev.sensitivity(cfg, args.out)

@@ -781,7 +781,8 @@ def write_outputs(out_dir: Path, res: EvalResult) -> None:
             f"({_fit_name(cfg.degree, len(cfg.targets))} least-squares fit), "
             f"masses {', '.join(f'{m / 1000:.0f} t' for m in cfg.masses_kg)}, world K = "
             f"{cfg.world_k:g}, ECU mass estimate error {cfg.mass_error_pct} %; "
-            f"{res.wall_s / 60:.1f} min wall\n\n")
+            + (f"{res.wall_s / 60:.1f} min wall\n\n" if res.wall_s > 0
+               else "re-read from earlier runs (sources.txt)\n\n"))
     (out_dir / "table.md").write_text(head + res.table)
     doc = {"title": res.title, "config": asdict(cfg), "wall_s": res.wall_s,
            **res.to_json(),

@@ -377,3 +377,31 @@ def test_a_road_with_no_speed_every_method_reached_is_left_out_and_named() -> No
     assert s["pcc"].roads == 1 and s["pcc"].fuel_l_per_100km == pytest.approx(30.0)
     assert s["pcc"].unread_roads == ["r2"] and s["pcc"].per_road["r2"]["read_at_mps"] is None
     assert "Left out of the averages" in ev.markdown_table(s)
+
+
+def test_from_runs_rereads_a_table_and_a_rerun_method_replaces_its_runs(tmp_path,
+                                                                       capsys) -> None:
+    """``npc eval --from-runs A B``: A's table again from its runs.csv; a method B re-ran
+    replaces A's runs of it; runs that do not make one table are an error."""
+    base = ["eval", "--scenarios", "flat", "--speeds", "21,22", "--distance", "400",
+            "--approach", "0", "--jobs", "1", "--json", "--no-progress", "--no-plots"]
+    a, b, c, out = (tmp_path / k for k in ("a", "b", "c", "out"))
+    assert main([*base, "--methods", "cc,pcc", "--out", str(a)]) == 0
+    first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert main(["eval", "--from-runs", str(a), "--json", "--out", str(out)]) == 0
+    again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert again["methods"] == first["methods"]
+    # pcc re-run on another world: B's pcc replaces A's, so the worlds mix -> an error
+    assert main([*base, "--methods", "pcc", "--world", "0", "--out", str(b)]) == 0
+    capsys.readouterr()
+    assert main(["eval", "--from-runs", str(a), str(b), "--out", str(out)]) != 0
+    assert "different worlds" in capsys.readouterr().err
+    # the same world: B's pcc rows are what the table reads (here: the same drives)
+    assert main([*base, "--methods", "pcc", "--out", str(c)]) == 0
+    capsys.readouterr()
+    assert main(["eval", "--from-runs", str(a), str(c), "--json", "--out", str(out)]) == 0
+    merged = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert merged["methods"]["pcc"] == first["methods"]["pcc"]
+    assert (out / "sources.txt").read_text() == f"pcc: {c}\ncc: {a}\n"
+    assert main(["eval", "--from-runs", str(tmp_path / "nothing"), "--out", str(out)]) != 0
+    assert "no runs.csv" in capsys.readouterr().err
