@@ -100,7 +100,10 @@ def main(argv: list[str] | None = None) -> int:
         s = json.loads((args.out / kind / "summary.json").read_text())
         tr = s["training"]
         lines.append(f"- {kind}: {tr['epochs_run']} epochs ({tr['stopped']}), best epoch "
-                     f"{tr['best_epoch']}, val loss {tr['best_val_loss']:.6f}, final train "
+                     f"{tr['best_epoch']}, "
+                     + ("val objective" if tr.get("selected_by") == "val_objective"
+                        else "val loss")
+                     + f" {tr['best_val_loss']:.6f}, final train "
                      f"loss {tr['final_train_loss']:.6f}, {tr['time_s']:.0f} s, "
                      f"version {s['model_version']}")
     sp = ws.summary()
