@@ -1,6 +1,7 @@
 """Time one whole 50 m planning step (past sampler, future sampler, predictor, optimizer).
 
-``npc bench plan --candidates N [--model DIR] [--json]``: with the shipped (or given)
+``npc bench plan [--candidates N] [--model DIR] [--json]`` (default N: the gateway's
+``planner.x`` squared, what it ships): with the shipped (or given)
 ONNX model when it loads, otherwise the physics test double -- the output's
 ``predictor`` field says which ("test-double" is not a model figure). The history is a
 synthetic 110 km trip in a full ``PrimitiveStore`` on a rolling route, as on the road.
@@ -26,8 +27,12 @@ from gateway.features import DS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--candidates", type=int, default=400,
-                        help="candidate futures per step (rounded to a square x^2)")
+    from gateway.service.config import PlannerConfig
+
+    shipped = PlannerConfig().x ** 2
+    parser.add_argument("--candidates", type=int, default=shipped,
+                        help="sampled candidate futures per step (rounded to a square x^2; "
+                             f"default {shipped}, the gateway's planner.x^2)")
     parser.add_argument("--model", default=None,
                         help="model directory (default: the shipped model if present)")
     parser.add_argument("--test-double", action="store_true",
