@@ -197,6 +197,8 @@ def run_cc_equal_speed(distance: float, mean_speed: float, cc_at_target: dict[st
     ``mean_speed`` (NPC's): fuel compared at equal mean speed, the reading rule of
     Table II. CC's mean speed rises monotonically with its set speed; the secant
     method from the run at the target set speed finds it in 2-4 runs of ~2 s."""
+    if max_runs < 1:
+        raise ValueError(f"max_runs must be >= 1, got {max_runs}")
     pts = [(TARGET_MPS, cc_at_target["mean_speed_mps"])]
     set_v = TARGET_MPS + (mean_speed - pts[0][1])
     best: tuple[float, dict[str, Any], dict[str, Any]] | None = None
@@ -211,7 +213,8 @@ def run_cc_equal_speed(distance: float, mean_speed: float, cc_at_target: dict[st
         (x0, y0), (x1, y1) = pts[-2], pts[-1]
         slope = (y1 - y0) / (x1 - x0) if abs(x1 - x0) > 1e-6 and abs(y1 - y0) > 1e-6 else 1.0
         set_v = x1 + (mean_speed - y1) / max(slope, 0.2)
-    assert best is not None
+    if best is None:  # not reached: max_runs >= 1 drives at least once
+        raise NpcError("cruise control at equal speed: no run")
     set_v, s, series = best
     s = {k: s[k] for k in ("fuel_l_per_100km", "fuel_l", "distance_m", "duration_s",
                            "mean_speed_mps")}
