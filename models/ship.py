@@ -25,12 +25,16 @@ import json
 import logging
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from models.config import ModelConfig, TrainConfig, config_for
 from models.dataset import DatasetConfig, load_windows
 from models.evaluate import evaluate, format_table
 from models.export import export_path
 from models.train import train
+
+if TYPE_CHECKING:
+    from models.counterfactual import CfSet
 
 log = logging.getLogger(__name__)
 # of the time budget: NVFormer's epochs cost ~2x the Transformer's (the Sample Former)
@@ -77,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     ws = load_windows(args.data, DatasetConfig(stride=args.stride))
     log.info("data: %s", json.dumps(ws.summary()["splits"]))
     total_share = sum(SHARE[k] for k in args.models)
-    cf = _counterfactual(args.counterfactual)
+    cf = None if args.skip_train else _counterfactual(args.counterfactual)
     for kind in args.models:
         limit = args.budget * SHARE[kind] / total_share
         if not args.skip_train:
@@ -114,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _counterfactual(path: Path | None) -> object | None:
+def _counterfactual(path: Path | None) -> CfSet | None:
     """The counterfactual set at ``path`` (checked against the windows by ``train``)."""
     if path is None:
         return None

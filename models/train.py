@@ -37,6 +37,7 @@ from models.baselines import build_model
 from models.checkpoint import Checkpoint, save_checkpoint
 from models.config import ModelConfig, TrainConfig, config_for
 from models.dataset import (
+    SPLITS,
     DatasetConfig,
     WindowSet,
     fit_normalization_arrays,
@@ -123,15 +124,15 @@ class CfTensors:
         self.fuel = ((torch.from_numpy(cf.target[..., 2]).float() - lo[I_F]) / span[I_F]
                      ).mean(-1).to(device)  # (N, K): mean normalised fuel per segment
         self.valid = torch.from_numpy(cf.valid).to(device)
-        self._several = cf.valid.sum(axis=1) >= 2  # a difference needs two candidates
-        self._cf_window = cf.window
-        self._ws = ws
-        self.train = self.states("train")
-        self.val = self.states("val")
+        several = cf.valid.sum(axis=1) >= 2  # a difference needs two candidates
+        self._states = {split: np.flatnonzero(ws.split_mask(split)[cf.window] & several)
+                        for split in SPLITS}
+        self.train = self._states["train"]
+        self.val = self._states["val"]
 
     def states(self, split: str) -> np.ndarray:
         """The states of ``split``'s windows that have two feasible candidates or more."""
-        return np.flatnonzero(self._ws.split_mask(split)[self._cf_window] & self._several)
+        return self._states[split]
 
     def rows(self, data: TensorWindows, states: torch.Tensor
              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

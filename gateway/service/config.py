@@ -85,9 +85,8 @@ class PlannerConfig:
     # at the target, over this many seconds: gateway.plan.planner.Schedule); 0 = off
     schedule_tau_s: float = 0.0
     # candidates per anchor bound: x^2 sampled futures (plus the physics seeds). 16, not
-    # the paper's 20: chosen by the 25 ms planning budget (p99 21.4 against 26-28 ms on
-    # the 2-core VM, `npc bench plan`) at the same fuel (full Table II at K=1: 39.47
-    # L/100 km with either; docs/EVALUATION.md)
+    # the paper's 20: chosen by the 25 ms planning budget (`npc bench plan`) at the same
+    # fuel as 20 in the full Table II (README, "planning step"; docs/EVALUATION.md)
     x: int = 16
     v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
     # candidates go at most this far above the target [m/s]: the truck's downhill speed

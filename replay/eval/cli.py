@@ -86,6 +86,9 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.set_defaults(func=run)
 
 
+FIT_DEGREES = {"auto": 0, "linear": 1, "quadratic": 2}  # --fit -> polynomial degree
+
+
 def _csv(text: str | None, conv=str) -> tuple:
     if not text:
         return ()
@@ -100,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         from replay.eval.reread import reread
 
         res = reread(args.from_runs, args.out,
-                     {"auto": 0, "linear": 1, "quadratic": 2}[args.fit],
+                     FIT_DEGREES[args.fit],
                      f"Table II (re-read from {len(args.from_runs)} evaluations)")
         print(res.table)
         print(f"wrote {args.out}/table.md, summary.json, runs.csv, sources.txt")
@@ -165,7 +168,7 @@ def _eval_config(args: argparse.Namespace, ev: Any) -> Any:
         masses_kg=ev.EXTRAPOLATION_MASSES_KG if args.extrapolation else ev.EVAL_MASSES_KG,
         approach_m=ev.APPROACH_M if args.approach is None else args.approach,
         overrides=overrides,
-        degree={"auto": 0, "linear": 1, "quadratic": 2}[args.fit],
+        degree=FIT_DEGREES[args.fit],
         plots=not args.no_plots, progress=not args.no_progress,
         vecto_dir=str(args.vecto_dir or ev.DEFAULT_VECTO_DIR),
         models_root=None if args.models_dir is None else str(args.models_dir),

@@ -152,43 +152,40 @@ def run_pcc(out: Path, distance: float, start_time_ns: int = 0
     return s, pcc.series.arrays()
 
 
+CC_ONLY_KEYS = ("tsc1_frames", "release_frames", "plans", "plan_failures", "engaged_share")
+
+
+def cc_drive(distance: float, set_speed: float, sink: Any = None
+             ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The truck alone on its cruise control at ``set_speed`` on the demo route (recorded
+    to ``sink`` when given): summary (without the gateway's keys) and series."""
+    from replay.eval.closed_loop import run_closed_loop
+    from replay.truck.scenarios import demo_route
+
+    cc = run_closed_loop(_rig(_truck(), demo_route(), set_speed), None, distance_m=distance,
+                         sink=sink, record_decoded=False)
+    s = {k: v for k, v in cc.summary().items() if k not in CC_ONLY_KEYS}
+    s["controller"] = f"cruise control at {set_speed * KMH:.1f} km/h"
+    return s, cc.series.arrays()
+
+
 def run_cc(out: Path, distance: float, label: str,
            start_time_ns: int = 0) -> tuple[dict[str, Any], dict[str, Any]]:
     from gateway.j1939.pgn_table import DEFAULT_DBC
-    from replay.eval.closed_loop import run_closed_loop
     from replay.mcap.writer import RecordingWriter
-    from replay.truck.scenarios import demo_route
 
-    road = demo_route()
     w = RecordingWriter.create(out / "cc.mcap", metadata=_recording_meta("cc", "none",
                                                                          distance),
                                dbc_path=DEFAULT_DBC, start_time_ns=start_time_ns)
     try:
-        cc = run_closed_loop(_rig(_truck(), road, TARGET_MPS), None, distance_m=distance,
-                             sink=w, record_decoded=False)
+        return cc_drive(distance, TARGET_MPS, sink=w)
     finally:
         w.close()
-    s = cc.summary()
-    for k in ("tsc1_frames", "release_frames", "plans", "plan_failures", "engaged_share"):
-        s.pop(k, None)
-    s["controller"] = f"cruise control at {TARGET_MPS * KMH:.1f} km/h"
-    return s, cc.series.arrays()
 
 
 EQUAL_SPEED_TOL_MPS = 0.02  # how close the equal-speed cruise control's mean speed gets
 TARGET_SAVING_PCT = 2.0  # the product's claim: at least this much less fuel than CC ...
 TARGET_SPEED_TOL_MPS = 0.2  # ... at a mean speed within this of CC's (or faster)
-
-
-def cc_mean_speed(distance: float, set_speed: float) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The truck alone on its cruise control at ``set_speed`` (no recording): summary
-    and series."""
-    from replay.eval.closed_loop import run_closed_loop
-    from replay.truck.scenarios import demo_route
-
-    cc = run_closed_loop(_rig(_truck(), demo_route(), set_speed), None, distance_m=distance,
-                         record_decoded=False)
-    return cc.summary(), cc.series.arrays()
 
 
 def run_cc_equal_speed(distance: float, mean_speed: float, cc_at_target: dict[str, Any],
@@ -203,7 +200,7 @@ def run_cc_equal_speed(distance: float, mean_speed: float, cc_at_target: dict[st
     set_v = TARGET_MPS + (mean_speed - pts[0][1])
     best: tuple[float, dict[str, Any], dict[str, Any]] | None = None
     for _ in range(max_runs):
-        s, series = cc_mean_speed(distance, set_v)
+        s, series = cc_drive(distance, set_v)
         pts.append((set_v, s["mean_speed_mps"]))
         if best is None or abs(s["mean_speed_mps"] - mean_speed) < abs(
                 best[1]["mean_speed_mps"] - mean_speed):
@@ -386,25 +383,29 @@ def plot_comparison(series: dict[str, dict[str, np.ndarray]], path: Path, title:
     plt.close(fig)
 
 
+def saving_pct(f_ref: float, f: float) -> float:
+    """How much less fuel ``f`` is than ``f_ref`` [%] (NaN without a reference)."""
+    return (f_ref - f) / f_ref * 100.0 if f_ref else math.nan
+
+
 def compare(npc: dict[str, Any], cc: dict[str, Any], pcc: dict[str, Any] | None = None,
             cc_equal: dict[str, Any] | None = None) -> dict[str, Any]:
     f_n, f_c = npc["fuel_l_per_100km"], cc["fuel_l_per_100km"]
     dv = npc["mean_speed_mps"] - cc["mean_speed_mps"]
-    saving = (f_c - f_n) / f_c * 100.0 if f_c else math.nan
+    saving = saving_pct(f_c, f_n)
     out = {"fuel_saving_pct": saving,
            "speed_diff_mps": dv,
            "npc_better": bool(f_n < f_c and dv >= -1.0),
            # the claim at the same set speed: >= 2 % less fuel within 0.2 m/s (or faster)
            "meets_target": bool(saving >= TARGET_SAVING_PCT and dv >= -TARGET_SPEED_TOL_MPS)}
     if cc_equal is not None:
-        f_e = cc_equal["fuel_l_per_100km"]
-        out["fuel_saving_equal_speed_pct"] = (f_e - f_n) / f_e * 100.0 if f_e else math.nan
+        out["fuel_saving_equal_speed_pct"] = saving_pct(cc_equal["fuel_l_per_100km"], f_n)
         out["speed_diff_equal_speed_mps"] = npc["mean_speed_mps"] - cc_equal["mean_speed_mps"]
     if pcc is not None:
         f_p = pcc["fuel_l_per_100km"]
-        out["fuel_saving_vs_pcc_pct"] = (f_p - f_n) / f_p * 100.0 if f_p else math.nan
+        out["fuel_saving_vs_pcc_pct"] = saving_pct(f_p, f_n)
         out["speed_diff_vs_pcc_mps"] = npc["mean_speed_mps"] - pcc["mean_speed_mps"]
-        out["pcc_saving_vs_cc_pct"] = (f_c - f_p) / f_c * 100.0 if f_c else math.nan
+        out["pcc_saving_vs_cc_pct"] = saving_pct(f_c, f_p)
     return out
 
 

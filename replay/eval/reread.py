@@ -5,7 +5,8 @@ runs come whole from the last ``DIR`` that has any of them, so one method re-run
 model: ``npc eval --methods npc_nvformer --models-dir ...``) joins the other methods' runs
 without driving them again, and the table is read by the same rule (each road at the
 speed every method reached, the same fit) as if all had run together. Runs of different
-worlds, roads or target speeds do not compare: that is an error, not a table.
+worlds, ECU mass errors, roads or target speeds do not compare: that is an error, not a
+table.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ def reread(dirs: Sequence[Path], out_dir: Path | None, degree: int = 0,
 
     rows, source = read_runs(dirs)
     world = float(_one(rows, "world_k", "worlds (world_k)"))
+    mass_error = _one(rows, "world_mass_error_pct", "ECU mass errors (--mass-error-pct)")
     methods = [m for m in ev.METHODS if m in source]
     unknown = sorted(set(source) - set(ev.METHODS))
     if unknown:
@@ -71,6 +73,7 @@ def reread(dirs: Sequence[Path], out_dir: Path | None, degree: int = 0,
     roads = tuple(dict.fromkeys(r for r, _ in first))
     targets = tuple(sorted({v for _, v in first}))
     cfg = ev.EvalConfig(methods=tuple(methods), roads=roads, targets=targets, world_k=world,
+                        mass_error_pct=float(mass_error) if mass_error else 8.5,
                         degree=degree, plots=False, write_series=False, progress=False)
     table_methods = list(methods)
     if "oracle" in methods:

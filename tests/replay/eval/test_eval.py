@@ -396,6 +396,10 @@ def test_from_runs_rereads_a_table_and_a_rerun_method_replaces_its_runs(tmp_path
     capsys.readouterr()
     assert main(["eval", "--from-runs", str(a), str(b), "--out", str(out)]) != 0
     assert "different worlds" in capsys.readouterr().err
+    assert main([*base, "--methods", "pcc", "--mass-error-pct", "3", "--out", str(b)]) == 0
+    capsys.readouterr()
+    assert main(["eval", "--from-runs", str(a), str(b), "--out", str(out)]) != 0
+    assert "different ECU mass errors" in capsys.readouterr().err
     # the same world: B's pcc rows are what the table reads (here: the same drives)
     assert main([*base, "--methods", "pcc", "--out", str(c)]) == 0
     capsys.readouterr()
