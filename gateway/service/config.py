@@ -78,6 +78,10 @@ class PlannerConfig:
     # of the spec-sheet DP's cost members, with the mass pcc_mass_kg): the model ranks
     # them with the rest; false = the paper's candidate family alone
     physics_seeds: bool = True
+    # how far below the target the physics seeds' DP may let the speed fall [m/s], at
+    # most limits.speed_window_mps - 0.3 (the oracle's margin inside the supervisor's
+    # window; PCC's own DP keeps 2.5)
+    seed_under_mps: float = 2.5
     # within the indifference band: "target" (the candidate nearest the target speed) or
     # "physics" (the cheapest by the physics seeds' spec-sheet model: a second opinion)
     band_tiebreak: str = "physics"
@@ -163,6 +167,8 @@ class GatewayConfig:
         _check(0 <= p.schedule_tau_s <= 3600, "planner.schedule_tau_s", "0..3600 s",
                p.schedule_tau_s)
         _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)
+        _check(0.5 <= p.seed_under_mps <= 5.0, "planner.seed_under_mps", "0.5..5 m/s",
+               p.seed_under_mps)
         _check(10_000 <= p.pcc_mass_kg <= 60_000, "planner.pcc_mass_kg", "10000..60000 kg",
                p.pcc_mass_kg)
         _check(0 < p.v_d <= 10, "planner.v_d", "0 < v_d <= 10 m/s", p.v_d)

@@ -269,6 +269,9 @@ def _register_diagnose(sub: argparse._SubParsersAction) -> None:  # type: ignore
                    help='gateway configuration override for the drives and the costs, '
                         'repeatable (e.g. planner.cost="paper" planner.physics_seeds=false: '
                         'the paper\'s planner)')
+    q.add_argument("--bound-margin", type=float, default=None, metavar="M/S",
+                   help="how far inside the supervisor's speed window the family gap's DP "
+                        "stays below the target (default 0.3, the oracle's)")
     q.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
     add_executor_arguments(q)
     q.add_argument("--out", type=Path, default=None,
@@ -289,7 +292,9 @@ def run_diagnose_command(args: argparse.Namespace) -> int:
     specs = dg.default_specs(_csv(args.roads) or None, distance_m=args.distance,
                              every=args.every, approach_m=args.approach,
                              models_root=args.models_root, world_k=args.world,
-                             overrides=overrides)
+                             overrides=overrides,
+                             bound_margin_mps=(dg.BOUND_MARGIN_MPS if args.bound_margin is None
+                                               else args.bound_margin))
     try:
         where = spec_from_args(args, args.jobs)
     except ValueError as exc:

@@ -18,7 +18,15 @@ asks, at each:
   state's best can be near zero on a descent);
 - **family gap**: the truly best candidate minus the best 3 km plan of a DP with the true
   model from the same speed (``gateway.plan.pcc.plan_pcc`` on ``TrueDriveline``, no
-  smoothness penalty), priced the same way: what the candidate family costs;
+  smoothness penalty), priced the same way: what the candidate family costs. The DP
+  searches what the candidates may do and no more: the speed window of the candidates
+  (up to ``planner.over_mps`` above the target: beyond it the truck's downhill speed
+  control brakes, which the 50 m model does not know, so a wider DP would bound profiles
+  nobody can drive) and any torque between the drag curve and full load (no smallest
+  fired torque: the candidates have none). Split into **lines alone** (the sampled
+  straight lines without the physics seeds) and **seeds knowing the truck** (the lines
+  plus the seeds the same seed DP draws with the truck's true physics instead of the
+  spec sheet: what calibrating the seed model could buy at most);
 - **tracking gap**: how the truck's realised speed and fuel over the next 50 m depart
   from what the driven pick said (true physics), and how often the pick was infeasible;
 - **ranking quality**: Spearman and Kendall correlation of predicted and true costs over
@@ -47,6 +55,7 @@ import numpy as np
 from gateway.features import DS
 from gateway.plan.optimize import Optimizer, OptimizerConfig
 from gateway.plan.planner import flat_pair, predicted_time_price
+from replay.eval.oracle import TrueDriveline
 from replay.eval.truth import TruthPredictor, start_speeds
 
 log = logging.getLogger(__name__)
@@ -59,6 +68,12 @@ ROAD_TYPES: tuple[str, ...] = ("climb", "crest", "descent", "undulating", "flat"
 # the model thinks speed cheap and picks faster candidates)
 SPEED_PRICE_DV = 0.5
 TERMINAL_G_PER_KWH = 200.0  # what kinetic energy left below the target costs to make again
+# the family gap's DP: grid speeds over its window (61 / 121 / 241 put the family gap at
+# 0.55 / 0.63 / 0.67 % of the shipped planner's states: the bound converges from above)
+BOUND_SPEEDS = 241
+# and how far inside the supervisor's window it stays below the target [m/s]: a plan at
+# the window's edge disengages at the first tracking error; the oracle's margin
+BOUND_MARGIN_MPS = 0.3
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,6 +91,7 @@ class DiagnoseSpec:
     # gateway configuration overrides (dotted keys, as ``npc run --set``), e.g.
     # planner.cost="paper" for the paper's cost
     overrides: tuple[tuple[str, Any], ...] = ()
+    bound_margin_mps: float = BOUND_MARGIN_MPS  # the family gap's DP (``bound_config``)
 
 
 @dataclass(slots=True)
@@ -87,6 +103,7 @@ class _State:
     latest: np.ndarray
     futures: np.ndarray
     pick: int
+    n_sampled: int = -1  # candidates before the physics seeds (-1: no seeds)
     realised_v: float = math.nan  # speed at the end of the next 50 m
     realised_f: float = math.nan  # fuel over the next 50 m [L]
 
@@ -141,8 +158,10 @@ class _CapturingPlanner:
             self._prev[1].realised_f = float(latest[-1, 5])
         kept: _State | None = None
         if self.calls % self.every == 0:
+            n_sampled = int(step.plan.info.get("n_sampled", -1))
             kept = _State(s, float(step.plan.v_start), float(step.plan.v_target), samples,
-                          latest, np.array(step.futures.futures), int(step.plan.index))
+                          latest, np.array(step.futures.futures), int(step.plan.index),
+                          n_sampled if n_sampled < step.futures.futures.shape[0] else -1)
             self.states.append(kept)
         self._prev = (s, kept)
         self.calls += 1
@@ -304,9 +323,12 @@ def _drive(spec: DiagnoseSpec, params: Any, cond: Any) -> list[_State]:
 
 
 def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[str, Any],
-                   dp_config: Any, lam: float = 0.0, planner: Any = None) -> dict[str, Any]:
+                   dp_config: Any, bound_model: Any, lam: float = 0.0, planner: Any = None,
+                   truth_seeds: Any = None) -> dict[str, Any]:
     """``lam``: the planner's price of time at this state (0: the paper's cost);
-    ``planner``: the drive's planner, whose band tie-break the picks follow."""
+    ``planner``: the drive's planner, whose band tie-break the picks follow;
+    ``truth_seeds``: the planner's seed DP with the truck's true physics (``PhysicsSeeds``
+    on ``TrueDriveline``): the family it would draw if it knew the truck."""
     from dataclasses import replace
 
     from gateway.plan.pcc import plan_pcc
@@ -343,10 +365,22 @@ def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[
     v0 = float(start_speeds(fut[:1])[0])
     if lam > 0.0:
         dp_config = replace(dp_config, cost="time", time_price_l_per_s=lam)
-    dp = plan_pcc(cost.truth.model, dp_config, theta, v0, st.v_target)
+    dp = plan_pcc(bound_model, dp_config, theta, v0, st.v_target)
     c_dp, dp_ok = cost.of(profile_futures(v0, np.asarray(dp.v), theta), st.v_target, lam)
     row["family_gap"] = best - float(c_dp[0])
     row["dp_feasible"] = bool(dp_ok[0])
+    n_lines = st.n_sampled if st.n_sampled >= 0 else fut.shape[0]
+    lines_ok = feasible[:n_lines]
+    row["lines_gap"] = (float(np.min(c_true[:n_lines][lines_ok])) - float(c_dp[0])
+                        if lines_ok.any() else math.nan)
+    if truth_seeds is not None:
+        # capped where the state's own candidates are (the road's limit, the window)
+        cap = fut[:, :, 0].max(axis=0)
+        ts = truth_seeds.futures(v0, st.v_target, theta, cap, None).astype(np.float64)
+        c_ts, ok_ts = cost.of(ts, st.v_target, lam)
+        both = np.concatenate([c_true[:n_lines][lines_ok], c_ts[ok_ts]])
+        row["truth_seeds_gap"] = (float(np.min(both)) - float(c_dp[0]) if both.size
+                                  else math.nan)
     # tracking: the driven pick (NVFormer's, at this state) against the next 50 m
     if math.isfinite(st.realised_v):
         row["track_dv"] = st.realised_v - float(fut[st.pick, 0, 0])
@@ -356,9 +390,25 @@ def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[
     return row
 
 
+def bound_config(config: Any, n_speeds: int = BOUND_SPEEDS,
+                 margin_mps: float = BOUND_MARGIN_MPS) -> Any:
+    """The family gap's DP (``gateway.plan.pcc.PccConfig``): the drivable speed window
+    (``margin_mps`` inside the supervisor's ``limits.speed_window_mps`` below the target,
+    ``planner.over_mps`` above it, inside the absolute limits) on a fine grid, with no
+    smoothness penalty and long moves: its plan bounds what any family of drivable
+    candidates could reach."""
+    from gateway.plan.pcc import PccConfig
+
+    p, lim = config.planner, config.limits
+    under = max(float(lim.speed_window_mps) - float(margin_mps), 0.1)
+    return PccConfig(w1=p.w_fuel, w2=p.w_speed, accel_penalty=0.0,
+                     under_mps=under, over_mps=float(p.over_mps),
+                     v_min=float(lim.min_speed_mps), v_max=float(lim.max_speed_mps),
+                     n_speeds=n_speeds, n_multipliers=32, max_dv=1.5)
+
+
 def run_road(spec: DiagnoseSpec) -> list[dict[str, Any]]:
     """The figures of every kept state of one road's drive (a pure function of ``spec``)."""
-    from gateway.plan.pcc import PccConfig
     from gateway.service.core import planner_from_config
     from replay.eval import table2
 
@@ -374,19 +424,20 @@ def run_road(spec: DiagnoseSpec) -> list[dict[str, Any]]:
     cost = TrueCost(TruthPredictor(params), opt.config)
     predictors = {m: table2._predictor(f"npc_{m}", None, spec.models_root) for m in MODELS
                   if table2.check_method(f"npc_{m}", None, spec.models_root) is None}
-    # the DP searches at least the candidates' space (the sampler's +/- 3 m/s window) on a
-    # finer grid, with no smoothness penalty: its plan bounds what a family could reach
-    lim = config.limits
-    win = float(lim.speed_window_mps)
-    dp_config = PccConfig(w1=p.w_fuel, w2=p.w_speed, accel_penalty=0.0, under_mps=win,
-                          over_mps=win, v_min=float(lim.min_speed_mps),
-                          v_max=float(lim.max_speed_mps), n_speeds=61, n_multipliers=32,
-                          max_dv=1.5)
+    dp_config = bound_config(config, margin_mps=spec.bound_margin_mps)
+    # the bound's DP may ask for any torque the candidates may (no smallest fired torque)
+    bound = TrueDriveline(params, fired_min_share=0.0)
+    truth_seeds = None
+    if planner.seeds is not None:
+        from gateway.plan.seeds import PhysicsSeeds
+
+        truth_seeds = PhysicsSeeds(cost.truth.model, planner.seeds.config)
     rows = []
     for st in states:
         lam = planner.price_of_time(st.v_target) \
             if p.cost == "time" and planner.seeds is not None else 0.0
-        row = _state_figures(st, cost, opt, predictors, dp_config, lam, planner)
+        row = _state_figures(st, cost, opt, predictors, dp_config, bound, lam, planner,
+                             truth_seeds)
         row["time_price"] = lam
         row.update({"road": spec.road, "road_index": spec.road_index,
                     "mass_kg": params.gross_mass_kg})
@@ -428,7 +479,7 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> Diagnosis:
             continue
         g: dict[str, float] = {"states": float(len(rs)),
                                "best_true_cost": _mean(rs, "best_true_cost")}
-        for key in ("family_gap", "band_regret", "track_dv",
+        for key in ("family_gap", "lines_gap", "truth_seeds_gap", "band_regret", "track_dv",
                     "track_fuel_ratio", "driven_pick_infeasible", "feasible_share"):
             g[key] = _mean(rs, key)
         g["track_abs_dv"] = float(np.nanmean([abs(r["track_dv"]) for r in rs
@@ -442,7 +493,8 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> Diagnosis:
             g[f"{m}.speed_price"] = (float(np.nanmedian(prices)) if np.isfinite(prices).any()
                                      else math.nan)
         # shares of the group's mean best cost (a state's own best can be ~0 downhill)
-        g["family_gap_pct"] = 100.0 * g["family_gap"] / g["best_true_cost"]
+        for key in ("family_gap", "lines_gap", "truth_seeds_gap"):
+            g[f"{key}_pct"] = 100.0 * g[key] / g["best_true_cost"]
         g["band_regret_pct"] = 100.0 * g["band_regret"] / g["best_true_cost"]
         out.groups[group] = g
     return out
@@ -451,7 +503,8 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> Diagnosis:
 def markdown(d: Diagnosis) -> str:
     """One table: a row per road type, model figures as ``NVFormer / LSTM / Transformer``."""
     names = " / ".join(d.models)
-    head = ["group", "states", "best cost [L]", "family gap %", "band regret %",
+    head = ["group", "states", "best cost [L]", "family gap %", "lines alone %",
+            "seeds knowing the truck %", "band regret %",
             f"model regret % ({names})", f"Spearman ({names})", f"Kendall ({names})",
             f"top-1 ({names})", f"top-5 ({names})", f"speed price ({names})",
             "track |dv| [m/s]", "track fuel ratio", "infeasible driven picks"]
@@ -463,7 +516,8 @@ def markdown(d: Diagnosis) -> str:
     for name, g in d.groups.items():
         lines.append("| " + " | ".join([
             name, f"{g['states']:.0f}", f"{g['best_true_cost']:.3f}",
-            f"{g['family_gap_pct']:.2f}", f"{g['band_regret_pct']:.2f}",
+            f"{g['family_gap_pct']:.2f}", f"{g['lines_gap_pct']:.2f}",
+            f"{g['truth_seeds_gap_pct']:.2f}", f"{g['band_regret_pct']:.2f}",
             per(g, "regret_pick_pct", "{:.2f}"), per(g, "spearman", "{:.2f}"),
             per(g, "kendall", "{:.2f}"), per(g, "top1", "{:.2f}"), per(g, "top5", "{:.2f}"),
             per(g, "speed_price", "{:.2f}"), f"{g['track_abs_dv']:.3f}",
@@ -474,7 +528,8 @@ def markdown(d: Diagnosis) -> str:
 def default_specs(roads: Sequence[str] | None = None, *, distance_m: float = 3_000.0,
                   every: int = 4, approach_m: float | None = None,
                   models_root: str | None = None, world_k: float = 1.0,
-                  overrides: tuple[tuple[str, Any], ...] = ()) -> list[DiagnoseSpec]:
+                  overrides: tuple[tuple[str, Any], ...] = (),
+                  bound_margin_mps: float = BOUND_MARGIN_MPS) -> list[DiagnoseSpec]:
     """One drive per road, its target speed cycling through Table II's six."""
     from replay.eval import table2
     from replay.truck.scenarios import scenario_names
@@ -482,7 +537,8 @@ def default_specs(roads: Sequence[str] | None = None, *, distance_m: float = 3_0
     names = list(scenario_names())
     chosen = names if roads is None else list(roads)
     return [DiagnoseSpec(r, names.index(r), table2.TARGETS[names.index(r) % len(table2.TARGETS)],
-                         distance_m, every, approach_m, models_root, world_k, overrides)
+                         distance_m, every, approach_m, models_root, world_k, overrides,
+                         bound_margin_mps)
             for r in chosen]
 
 

@@ -76,8 +76,12 @@ def _through_loss(t_out: np.ndarray, n_in: np.ndarray, c0: np.ndarray, c1: np.nd
 class TrueDriveline:
     """The virtual truck's physics as the DP needs it (a ``gateway.plan.pcc.DrivelineModel``)."""
 
-    def __init__(self, params: TruckParams) -> None:
+    def __init__(self, params: TruckParams, fired_min_share: float = FIRED_MIN_SHARE) -> None:
+        """``fired_min_share``: the smallest fired torque a move may ask for (share of the
+        reference torque; the planners' rule, ``gateway.plan.dp.FIRED_MIN_SHARE``); 0 lets
+        every torque between the drag curve and full load through (a bound, not a plan)."""
         self.params = p = params
+        self.fired_min_share = float(fired_min_share)
         gb = p.gearbox
         self._overall = np.asarray(gb.ratios, dtype=np.float64) * gb.axle_ratio
         self._ig = np.asarray(gb.ratios, dtype=np.float64)
@@ -139,7 +143,7 @@ class TrueDriveline:
             k_air=0.5 * p.air_density * p.cda_m2, rule=self.rule, engine_torque=engine_torque,
             full_load=self.full_load, drag=self.drag, fuel_gph=self._fuel,
             fuel_density_g_per_l=p.fuel_density_kg_m3,
-            fired_min_nm=FIRED_MIN_SHARE * p.engine.reference_torque_nm,
+            fired_min_nm=self.fired_min_share * p.engine.reference_torque_nm,
         )
 
 

@@ -109,3 +109,39 @@ def test_speed_price_is_one_for_the_truth_and_follows_a_model_s_fuel_slope():
     assert dg.speed_price(truth, truth, *args) == pytest.approx(1.0)
     assert dg.speed_price(Scaled(0.5), truth, *args) == pytest.approx(0.5)
     assert dg.speed_price(FlatFuel(), truth, *args) == 0.0
+
+
+def test_the_family_gap_bound_searches_what_candidates_may_do_and_no_more():
+    """Above planner.over_mps the truck's downhill control brakes (not in the 50 m model):
+    the bound's window stops there; below, it reaches the supervisor's window."""
+    from gateway.service.config import load_config
+
+    config = load_config(None, {"planner.over_mps": 1.1, "limits.speed_window_mps": 2.5})
+    cfg = dg.bound_config(config)
+    assert cfg.window(21.0) == pytest.approx((21.0 - 2.5 + dg.BOUND_MARGIN_MPS, 22.1))
+    assert dg.bound_config(config, margin_mps=0.0).window(21.0)[0] == pytest.approx(18.5)
+    assert cfg.accel_penalty == 0.0 and cfg.max_dv >= 1.0
+    assert cfg.window(24.5)[1] == pytest.approx(config.limits.max_speed_mps)
+
+
+def test_the_bound_model_lets_through_the_small_fired_torques_candidates_ask_for():
+    """On a gentle descent, holding the speed needs a little torque: below the planners'
+    smallest fired torque a plan may not ask for it, but a candidate may, so the bound
+    must."""
+    from replay.eval.oracle import TrueDriveline
+
+    params = TruckParams.default(40_000.0)
+    v = np.array([22.0])
+    planner_rule, bound = TrueDriveline(params), TrueDriveline(params, fired_min_share=0.0)
+    # the grade at which holding 22 m/s needs about 1 % of the reference torque
+    grades = np.linspace(-0.012, 0.0, 241)
+    tr = bound.transitions(np.repeat(v, grades.size), np.repeat(v, grades.size),
+                           np.arctan(grades), DS)
+    small = (tr.torque_nm > 0.2e-2 * params.engine.reference_torque_nm) \
+        & (tr.torque_nm < 1.5e-2 * params.engine.reference_torque_nm)
+    assert small.any()
+    th = np.arctan(grades[small])
+    n = th.size
+    ok_rule = planner_rule.transitions(np.repeat(v, n), np.repeat(v, n), th, DS).feasible
+    ok_bound = bound.transitions(np.repeat(v, n), np.repeat(v, n), th, DS).feasible
+    assert not ok_rule.any() and ok_bound.all()
