@@ -68,8 +68,9 @@ ROAD_TYPES: tuple[str, ...] = ("climb", "crest", "descent", "undulating", "flat"
 # the model thinks speed cheap and picks faster candidates)
 SPEED_PRICE_DV = 0.5
 TERMINAL_G_PER_KWH = 200.0  # what kinetic energy left below the target costs to make again
-# the family gap's DP: grid speeds over its window (61 / 121 / 241 put the family gap at
-# 0.55 / 0.63 / 0.67 % of the shipped planner's states: the bound converges from above)
+# the family gap's DP: grid speeds over its window (a grid path alternates firing and
+# coasting where a smooth profile fires a little: a coarse grid bounds from above, and
+# the gap converges from below as the grid gets finer; docs/EVALUATION.md)
 BOUND_SPEEDS = 241
 # and how far inside the supervisor's window it stays below the target [m/s]: a plan at
 # the window's edge disengages at the first tracking error; the oracle's margin

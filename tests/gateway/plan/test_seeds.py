@@ -3,6 +3,8 @@ terminal value (gateway.plan.pcc, gateway.plan.optimize)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -376,3 +378,34 @@ def test_the_planner_prepares_the_next_step_with_the_same_plan():
     assert not paper.prepare(route.lookahead(s0), 22.0, 22.0)
     assert not prepared.prepare(route.lookahead(-5_000.0), 22.0, 22.0)
     assert not prepared.prepare(route.lookahead(s0), 22.0, float("nan"))
+
+
+def test_the_seeds_lower_window_follows_the_configuration_inside_the_supervisors():
+    """planner.seed_under_mps sets how far below the target the seeds' DP may go, never
+    closer than 0.3 m/s to the supervisor's window; the seeds then go that low on a
+    crest where the physics asks for it."""
+    from gateway.service.config import load_config
+    from gateway.service.core import planner_from_config
+
+    def seed_dp(**over: object) -> PccConfig:
+        planner = planner_from_config(load_config(None, over), PhysicsTestDoublePredictor(),
+                                      None)
+        assert planner.seeds is not None
+        return planner.seeds.dp
+
+    assert seed_dp().under_mps == pytest.approx(2.5)
+    assert seed_dp(**{"planner.seed_under_mps": 2.7}).under_mps == pytest.approx(2.7)
+    narrow = {"planner.seed_under_mps": 2.7, "limits.speed_window_mps": 2.5}
+    assert seed_dp(**narrow).under_mps == pytest.approx(2.2)
+    with pytest.raises(Exception, match="seed_under_mps"):
+        load_config(None, {"planner.seed_under_mps": 0.1})
+    steep = np.full(L_F, 0.03)
+    steep[L_F // 3:] = -0.03
+    lows = []
+    for under in (1.0, 2.7):
+        dp = seed_dp(**{"planner.seed_under_mps": under})
+        v = PhysicsSeeds(MODEL, replace(PhysicsSeeds(MODEL).config, dp=dp)).futures(
+            22.0, 22.0, np.arctan(steep))[:, :, 0]
+        lows.append(float(v.min()))
+    # (the grid through the target covers the window: its lowest point may lie a step below)
+    assert lows[0] >= 22.0 - 1.0 - 0.1 and lows[1] < lows[0] - 0.5
