@@ -19,14 +19,16 @@ asks, at each:
 - **family gap**: the truly best candidate minus the best 3 km plan of a DP with the true
   model from the same speed (``gateway.plan.pcc.plan_pcc`` on ``TrueDriveline``, no
   smoothness penalty), priced the same way: what the candidate family costs. The DP
-  searches what the candidates may do and no more: the speed window of the candidates
-  (up to ``planner.over_mps`` above the target: beyond it the truck's downhill speed
-  control brakes, which the 50 m model does not know, so a wider DP would bound profiles
-  nobody can drive) and any torque between the drag curve and full load (no smallest
-  fired torque: the candidates have none). Split into **lines alone** (the sampled
-  straight lines without the physics seeds) and **seeds knowing the truck** (the lines
-  plus the seeds the same seed DP draws with the truck's true physics instead of the
-  spec sheet: what calibrating the seed model could buy at most);
+  searches what candidates may drive (``bound_config``): up to ``planner.over_mps`` above
+  the target (beyond it the truck's downhill speed control brakes, which the 50 m model
+  does not know, so a wider DP would bound profiles nobody can drive), down to
+  ``BOUND_MARGIN_MPS`` inside the supervisor's window below it (a plan at the window's
+  edge disengages at the first tracking error), and any torque between the drag curve
+  and full load (no smallest fired torque: the candidates have none). Split into
+  **lines alone** (the sampled straight lines without the physics seeds) and **seeds
+  knowing the truck** (the lines plus the seeds the same seed DP draws with the truck's
+  true physics instead of the spec sheet: what calibrating the seed model could buy at
+  most);
 - **tracking gap**: how the truck's realised speed and fuel over the next 50 m depart
   from what the driven pick said (true physics), and how often the pick was infeasible;
 - **ranking quality**: Spearman and Kendall correlation of predicted and true costs over
