@@ -78,9 +78,13 @@ def test_one_road_gives_the_figures_of_every_state():
         assert r[f"{m}.regret_pick"] >= -1e-12 or math.isnan(r[f"{m}.regret_pick"])
         assert -1.0 <= r[f"{m}.spearman"] <= 1.0
     assert math.isfinite(r["family_gap"]) and "track_dv" in r  # the next 50 m were seen
+    for row in rows:  # the whole family, and the lines with the truth's seeds, contain the lines
+        assert row["family_gap"] <= row["lines_gap"] + 1e-12
+        assert row["truth_seeds_gap"] <= row["lines_gap"] + 1e-12
     d = dg.aggregate(rows)
     assert d.states == len(rows) and "all" in d.groups
     assert "| all |" in dg.markdown(d) and "speed price" in dg.markdown(d)
+    assert "lines alone" in dg.markdown(d) and "seeds knowing the truck" in dg.markdown(d)
     for m in dg.MODELS:
         assert math.isfinite(d.groups["all"][f"{m}.speed_price"])
 
