@@ -28,7 +28,7 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 log = logging.getLogger(__name__)
@@ -86,7 +86,11 @@ class LiveView:
     The child ends when :meth:`close` asks or the gateway's ends of the sockets go away."""
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
-                 start_timeout_s: float = 30.0) -> None:
+                 start_timeout_s: float = 30.0,
+                 channels: Mapping[str, tuple[str, Any]] | None = None) -> None:
+        """``channels``: topic -> (schema name, JSON schema) of channels to create before
+        the server is reachable (the gateway's own outputs: a client that connects
+        early sees them advertised at once, never created during its handshake)."""
         import importlib.util
         import multiprocessing as mp
 
@@ -102,8 +106,11 @@ class LiveView:
         self._tx_out.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
         self._counts = ctx.RawArray("q", 2)  # published, dropped (in the child)
         ready_rx, ready_tx = ctx.Pipe(duplex=False)
+        declared = tuple((topic, name, _schema_bytes(schema))
+                         for topic, (name, schema) in (channels or {}).items())
         self._proc = ctx.Process(target=_serve, name="npc-foxglove", daemon=True,
-                                 args=(rx, rx_out, host, port, ready_tx, self._counts))
+                                 args=(rx, rx_out, host, port, ready_tx, self._counts,
+                                       declared))
         self._proc.start()
         rx.close()
         rx_out.close()
@@ -187,10 +194,15 @@ def _items(rx: socket.socket, rx_out: socket.socket) -> Any:
             yield item
 
 
+def _schema_bytes(schema: Any) -> bytes:
+    return schema if isinstance(schema, bytes) else json.dumps(schema).encode()
+
+
 def _serve(rx: socket.socket, rx_out: socket.socket, host: str, port: int, ready: Any,
-           counts: Any) -> None:
+           counts: Any, declared: tuple[tuple[str, str, bytes], ...] = ()) -> None:
     """The live view's process: the Foxglove server, fed by ``rx`` (decoded frames) and
-    ``rx_out`` (the gateway's outputs) until ``None`` or EOF."""
+    ``rx_out`` (the gateway's outputs) until ``None`` or EOF; the ``declared`` channels
+    exist before the server's port is reported."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the gateway, which stops us
@@ -199,12 +211,16 @@ def _serve(rx: socket.socket, rx_out: socket.socket, host: str, port: int, ready
 
         fox_ctx = foxglove.Context()
         server = foxglove.start_server(name="npc", host=host, port=port, context=fox_ctx)
+        channels: dict[str, Any] = {
+            topic: foxglove.Channel(topic, message_encoding="json", context=fox_ctx,
+                                    schema=foxglove.Schema(name=name, encoding="jsonschema",
+                                                           data=raw))
+            for topic, name, raw in declared}
     except Exception as exc:
         ready.send(f"{type(exc).__name__}: {exc}")
         return
     ready.send(int(server.port))
     ready.close()
-    channels: dict[str, Any] = {}
     decoder: Any = None
     try:
         for item in _items(rx, rx_out):
@@ -224,7 +240,7 @@ def _serve(rx: socket.socket, rx_out: socket.socket, host: str, port: int, ready
                 if ch is None:
                     if schema is None:  # its first message was dropped; decoded ones carry it
                         raise ValueError("no schema (its first message was dropped)")
-                    raw = schema if isinstance(schema, bytes) else json.dumps(schema).encode()
+                    raw = _schema_bytes(schema)
                     ch = channels[topic] = foxglove.Channel(
                         topic, message_encoding="json", context=fox_ctx,
                         schema=foxglove.Schema(name=schema_name, encoding="jsonschema",

@@ -124,10 +124,11 @@ def run_gateway(args: argparse.Namespace) -> int:
             recorder = open_recorder(config, meta)
         live_url = None
         if args.foxglove is not None:
+            from gateway.service.core import SCHEMAS
             from gateway.service.live_view import LiveRecorder, LiveView
 
             try:
-                view = LiveView(args.foxglove)
+                view = LiveView(args.foxglove, channels=SCHEMAS)
             except BaseException:
                 if recorder is not None:
                     recorder.close()

@@ -93,3 +93,42 @@ def test_shipped_layout_is_the_generated_one_and_reads_recorded_fields() -> None
                 props = SCHEMAS[topic][1]["properties"]
                 # the status schema names its required fields; the rest are core.status keys
                 assert field in props or topic == TOPIC_STATUS, (topic, field)
+
+
+def test_declared_channels_are_advertised_before_their_first_message() -> None:
+    """The gateway's own channels exist before the server is reachable: a client that
+    connects before the first plan learns of the plan channel at once and then gets
+    the plan on it (none is created while a client connects)."""
+    from websockets.sync.client import connect
+
+    from gateway.service.live_view import SUBPROTOCOL
+
+    view = LiveView(0, channels=SCHEMAS)
+    try:
+        advertised: dict[str, int] = {}
+        with connect(view.url, subprotocols=[SUBPROTOCOL], open_timeout=10.0) as ws:
+            t_end = time.monotonic() + 10.0
+            while set(SCHEMAS) - set(advertised) and time.monotonic() < t_end:
+                msg = ws.recv(timeout=5.0)
+                if isinstance(msg, str) and json.loads(msg).get("op") == "advertise":
+                    advertised.update({c["topic"]: c["id"]
+                                       for c in json.loads(msg)["channels"]})
+        assert set(SCHEMAS) <= set(advertised)  # no message has been published yet
+        stop = threading.Event()
+
+        def publish() -> None:
+            name, schema = SCHEMAS[TOPIC_PLAN]
+            while not stop.is_set():
+                view.publish(TOPIC_PLAN, name, schema, {"t": 1.0, "v": [21.0]}, 1)
+                time.sleep(0.02)
+
+        th = threading.Thread(target=publish, daemon=True)
+        th.start()
+        try:
+            got = receive(view.url, {TOPIC_PLAN}, timeout_s=20.0)
+        finally:
+            stop.set()
+            th.join(5.0)
+        assert got[TOPIC_PLAN][0]["v"] == [21.0] and view.dropped == 0
+    finally:
+        view.close()
