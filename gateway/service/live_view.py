@@ -80,8 +80,11 @@ class LiveView:
     non-blocking ``SOCK_SEQPACKET`` socket; a full socket drops the message and counts
     it. The gateway's own outputs (plan, status, events: a few a second) have a socket
     of their own, read first, so a flood of decoded frames the server cannot keep up
-    with never crowds them out. Those outputs carry their schema in every message (a
-    channel appears at whichever arrives first); decoded messages carry none (the
+    with never crowds them out. Channels named at construction (``npc run``: the
+    gateway's outputs, ``core.SCHEMAS``) exist before the server is reachable, so a
+    client that connects early sees them advertised at once; any other output topic's
+    channel appears at its first message (outputs carry their schema in every message,
+    so a dropped first one never costs the channel); decoded messages carry none (the
     server knows their one schema).
     The child ends when :meth:`close` asks or the gateway's ends of the sockets go away."""
 
