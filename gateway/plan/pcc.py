@@ -66,6 +66,9 @@ SPEC_GEAR_RATIOS: tuple[float, ...] = (14.93, 11.64, 9.02, 7.04, 5.64, 4.40, 3.3
                                        1.60, 1.28, 1.00)
 SPEC_AXLE_RATIO = 2.59
 SPEC_WHEEL_RADIUS_M = 0.488
+# a plan stays this far inside the supervisor's speed window [m/s]: at its edge the first
+# tracking error disengages
+WINDOW_MARGIN_MPS = 0.3
 
 
 # --- engine ------------------------------------------------------------------------------
@@ -327,11 +330,15 @@ class PccPlanner(PhysicsPlanner):
 
     @staticmethod
     def from_gateway_config(config: Any, route: RouteTracker | None,
-                            model: PccVehicleModel | None = None) -> PccPlanner:
-        """From ``gateway.service.config.GatewayConfig`` (planner weights, target, limits)."""
+                            model: PccVehicleModel | None = None,
+                            under_mps: float = 2.5) -> PccPlanner:
+        """From ``gateway.service.config.GatewayConfig`` (planner weights, target, limits);
+        the DP's window reaches ``under_mps`` below the target, at most
+        ``WINDOW_MARGIN_MPS`` inside the supervisor's window."""
         p, lim = config.planner, config.limits
+        under = min(float(under_mps), float(lim.speed_window_mps) - WINDOW_MARGIN_MPS)
         cfg = PccConfig(w1=float(p.w_fuel), w2=float(p.w_speed), cost=str(p.cost),
-                        under_mps=min(2.5, float(lim.speed_window_mps) - 0.3),
+                        under_mps=max(under, 0.1),
                         v_min=float(lim.min_speed_mps) + 0.2,
                         v_max=float(lim.max_speed_mps) - 0.2)
         return PccPlanner(model or PccVehicleModel(), route, config=cfg,

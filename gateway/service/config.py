@@ -79,8 +79,8 @@ class PlannerConfig:
     # them with the rest; false = the paper's candidate family alone
     physics_seeds: bool = True
     # how far below the target the physics seeds' DP may let the speed fall [m/s], at
-    # most limits.speed_window_mps - 0.3 (the oracle's margin inside the supervisor's
-    # window; PCC's own DP keeps 2.5)
+    # most limits.speed_window_mps - 0.3 (gateway.plan.pcc.WINDOW_MARGIN_MPS, the
+    # oracle's margin too; PCC's own DP keeps 2.5)
     seed_under_mps: float = 2.5
     # within the indifference band: "target" (the candidate nearest the target speed) or
     # "physics" (the cheapest by the physics seeds' spec-sheet model: a second opinion)

@@ -235,9 +235,9 @@ def planner_from_config(config: GatewayConfig, predictor: Predictor,
         from gateway.plan.seeds import PhysicsSeeds, SeedConfig
 
         model = PccVehicleModel(mass_kg=float(p.pcc_mass_kg))
-        dp = PccPlanner.from_gateway_config(config, None, model).config
-        under = min(float(p.seed_under_mps), float(lim.speed_window_mps) - 0.3)
-        seeds = PhysicsSeeds(model, SeedConfig(dp=replace(dp, under_mps=max(under, 0.1))))
+        dp = PccPlanner.from_gateway_config(config, None, model,
+                                            under_mps=float(p.seed_under_mps)).config
+        seeds = PhysicsSeeds(model, SeedConfig(dp=dp))
         terminal_mass = model.mass_kg  # the seeds end where their DP lets them
         c_ke = model.fuel_per_joule_l(dp.terminal_g_per_kwh)
     return Planner(predictor, tracker, config=PlanStepConfig(v_target=p.target_speed_mps,

@@ -117,7 +117,7 @@ def run_fast(out: Path, distance: float, predictor_kind: str,
                               sink=w)
     finally:
         w.close()
-    cc, cc_series = run_cc(out, distance, label, start_time_ns)
+    cc, cc_series = run_cc(out, distance, start_time_ns)
     pcc, pcc_series = run_pcc(out, distance, start_time_ns)
     s_npc = npc.summary()
     s_npc.update({"predictor": label, "events": len(npc.events)})
@@ -152,7 +152,8 @@ def run_pcc(out: Path, distance: float, start_time_ns: int = 0
     return s, pcc.series.arrays()
 
 
-CC_ONLY_KEYS = ("tsc1_frames", "release_frames", "plans", "plan_failures", "engaged_share")
+# the gateway's figures of a closed-loop summary: none on a drive without it
+GATEWAY_KEYS = ("tsc1_frames", "release_frames", "plans", "plan_failures", "engaged_share")
 
 
 def cc_drive(distance: float, set_speed: float, sink: Any = None
@@ -164,13 +165,13 @@ def cc_drive(distance: float, set_speed: float, sink: Any = None
 
     cc = run_closed_loop(_rig(_truck(), demo_route(), set_speed), None, distance_m=distance,
                          sink=sink, record_decoded=False)
-    s = {k: v for k, v in cc.summary().items() if k not in CC_ONLY_KEYS}
+    s = {k: v for k, v in cc.summary().items() if k not in GATEWAY_KEYS}
     s["controller"] = f"cruise control at {set_speed * KMH:.1f} km/h"
     return s, cc.series.arrays()
 
 
-def run_cc(out: Path, distance: float, label: str,
-           start_time_ns: int = 0) -> tuple[dict[str, Any], dict[str, Any]]:
+def run_cc(out: Path, distance: float, start_time_ns: int = 0
+           ) -> tuple[dict[str, Any], dict[str, Any]]:
     from gateway.j1939.pgn_table import DEFAULT_DBC
     from replay.mcap.writer import RecordingWriter
 
@@ -280,7 +281,7 @@ def run_realtime(out: Path, distance: float, predictor_kind: str,
                                  "mean_speed_mps")}
     npc.update({"predictor": label, "mode": "realtime, separate processes over udp_multicast",
                 "gateway_exit_code": gw.returncode, "tsc1": check_tsc1(out / "npc.mcap")})
-    cc, cc_series = run_cc(out, distance, label, start_time_ns)
+    cc, cc_series = run_cc(out, distance, start_time_ns)
     pcc, pcc_series = run_pcc(out, distance, start_time_ns)
     return {"npc": npc, "cc": cc, "pcc": pcc,
             "_series": {"npc": series_from_recording(out / "npc.mcap"), "cc": cc_series,

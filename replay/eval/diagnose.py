@@ -56,6 +56,7 @@ import numpy as np
 
 from gateway.features import DS
 from gateway.plan.optimize import Optimizer, OptimizerConfig
+from gateway.plan.pcc import WINDOW_MARGIN_MPS
 from gateway.plan.planner import flat_pair, predicted_time_price
 from replay.eval.oracle import TrueDriveline
 from replay.eval.truth import TruthPredictor, start_speeds
@@ -74,9 +75,9 @@ TERMINAL_G_PER_KWH = 200.0  # what kinetic energy left below the target costs to
 # coasting where a smooth profile fires a little: a coarse grid bounds from above, and
 # the gap converges from below as the grid gets finer; docs/EVALUATION.md)
 BOUND_SPEEDS = 241
-# and how far inside the supervisor's window it stays below the target [m/s]: a plan at
-# the window's edge disengages at the first tracking error; the oracle's margin
-BOUND_MARGIN_MPS = 0.3
+# and how far inside the supervisor's window it stays below the target [m/s]: the
+# planners' margin (a plan at the window's edge disengages at the first tracking error)
+BOUND_MARGIN_MPS = WINDOW_MARGIN_MPS
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,7 +107,7 @@ class _State:
     latest: np.ndarray
     futures: np.ndarray
     pick: int
-    n_sampled: int = -1  # candidates before the physics seeds (-1: no seeds)
+    n_sampled: int  # candidates before the physics seeds (all of them without seeds)
     realised_v: float = math.nan  # speed at the end of the next 50 m
     realised_f: float = math.nan  # fuel over the next 50 m [L]
 
@@ -161,10 +162,10 @@ class _CapturingPlanner:
             self._prev[1].realised_f = float(latest[-1, 5])
         kept: _State | None = None
         if self.calls % self.every == 0:
-            n_sampled = int(step.plan.info.get("n_sampled", -1))
+            fut = np.array(step.futures.futures)
             kept = _State(s, float(step.plan.v_start), float(step.plan.v_target), samples,
-                          latest, np.array(step.futures.futures), int(step.plan.index),
-                          n_sampled if n_sampled < step.futures.futures.shape[0] else -1)
+                          latest, fut, int(step.plan.index),
+                          int(step.plan.info.get("n_sampled", fut.shape[0])))
             self.states.append(kept)
         self._prev = (s, kept)
         self.calls += 1
@@ -372,7 +373,7 @@ def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[
     c_dp, dp_ok = cost.of(profile_futures(v0, np.asarray(dp.v), theta), st.v_target, lam)
     row["family_gap"] = best - float(c_dp[0])
     row["dp_feasible"] = bool(dp_ok[0])
-    n_lines = st.n_sampled if st.n_sampled >= 0 else fut.shape[0]
+    n_lines = st.n_sampled
     lines_ok = feasible[:n_lines]
     row["lines_gap"] = (float(np.min(c_true[:n_lines][lines_ok])) - float(c_dp[0])
                         if lines_ok.any() else math.nan)
