@@ -3,7 +3,10 @@
 With ``time_price`` > 0 the mean-speed term is replaced by a price of time:
 C = w1 sum(f) + time_price x duration, the duration from the candidate's speeds over each
 50 m segment (the start speed from the first point's acceleration). That is the oracle's
-cost (fuel at a given trip time) on the look-ahead instead of the whole route.
+cost (fuel at a given trip time) on the look-ahead instead of the whole route. With an
+``arrival`` (:class:`Arrival`: a time budget for the look-ahead and a price per second
+over it) each second a candidate takes beyond the budget costs that much more: the
+trip's schedule at the look-ahead's end, priced on every candidate's own time.
 
 Candidates whose future or prediction holds a NaN/inf anywhere are excluded; if none
 is left, ``PlanningError``. Ranking: cost ascending, ties broken by the smaller
@@ -56,6 +59,18 @@ class OptimizerConfig:
                              f"{self.indifference}")
 
 
+@dataclass(frozen=True, slots=True)
+class Arrival:
+    """A time budget for the look-ahead: ``price`` [L/s] on every second a candidate
+    takes beyond ``budget_s`` (on top of the price of time)."""
+
+    budget_s: float
+    price: float
+
+    def cost(self, duration_s: np.ndarray) -> np.ndarray:
+        return self.price * np.maximum(np.asarray(duration_s) - self.budget_s, 0.0)
+
+
 def durations(futures: np.ndarray, ds: float = DS) -> np.ndarray:
     """(n,) time [s] each candidate takes over its segments (mean of the end speeds per
     segment; the start speed from the first point: a_0 = (v_0^2 - v_start^2) / (2 ds))."""
@@ -70,11 +85,13 @@ class Optimizer:
         self.config = config or OptimizerConfig()
 
     def costs(self, futures: np.ndarray, predictions: np.ndarray, v_target: float,
-              time_price: float | None = None, terminal_mass_kg: float | None = None
+              time_price: float | None = None, terminal_mass_kg: float | None = None,
+              arrival: Arrival | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per candidate: total cost (NaN = excluded), fuel [L], mean v, |mean v - v_t|.
         ``time_price`` and ``terminal_mass_kg`` override the configured ones for this
-        call (a planner that derives them per step)."""
+        call (a planner that derives them per step); ``arrival`` adds its price on the
+        seconds over its budget (with a price of time only)."""
         price = self.config.time_price if time_price is None else float(time_price)
         fut = np.asarray(futures, dtype=np.float64)
         pred = np.asarray(predictions, dtype=np.float64)
@@ -88,7 +105,10 @@ class Optimizer:
             mean_v = fut[:, :, 0].mean(axis=1)
             dev = np.abs(mean_v - v_target)
             if price > 0.0:
-                total = self.config.w1 * fuel + price * durations(fut, self.config.ds)
+                dur = durations(fut, self.config.ds)
+                total = self.config.w1 * fuel + price * dur
+                if arrival is not None:
+                    total = total + arrival.cost(dur)
             else:
                 total = self.config.w1 * fuel + self.config.w2 * dev
             total = total + self.terminal(fut[:, -1, 0], v_target, terminal_mass_kg)
@@ -111,8 +131,8 @@ class Optimizer:
     def optimize(self, t: float, futures: np.ndarray, predictions: np.ndarray,
                  v_target: float, s_start: float, v_start: float | None = None,
                  time_price: float | None = None, terminal_mass_kg: float | None = None,
-                 tiebreak: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None
-                 ) -> Plan:
+                 tiebreak: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
+                 arrival: Arrival | None = None) -> Plan:
         """The plan of the cheapest candidate; within the indifference band the one nearest
         the target speed, or, given ``tiebreak``, the one cheapest by it (a second
         opinion on costs the model cannot tell apart; NaN never wins). ``tiebreak`` is
@@ -121,7 +141,7 @@ class Optimizer:
         if not np.isfinite(v_target):
             raise PlanningError(f"target speed is not finite: {v_target}")
         total, fuel, mean_v, dev = self.costs(futures, predictions, v_target, time_price,
-                                              terminal_mass_kg)
+                                              terminal_mass_kg, arrival)
         ok = np.flatnonzero(np.isfinite(total))
         if ok.size == 0:
             raise PlanningError(f"all {total.shape[0]} candidates are NaN/inf or none given")
@@ -147,7 +167,8 @@ class Optimizer:
         ds = self.config.ds
         fuel_part = float(self.config.w1 * fuel[best])
         price = self.config.time_price if time_price is None else float(time_price)
-        # the rest of the cost: the mean-speed term, or the price of time when one is set
+        # the rest of the cost: the mean-speed term, or the price of time (and of the
+        # seconds over the arrival's budget) when one is set
         rest = float(total[best]) - fuel_part if price > 0.0 else float(
             self.config.w2 * dev[best])
         cost = PlanCost(float(total[best]), fuel_part, rest, float(fuel[best]),

@@ -16,8 +16,9 @@ from functools import partial
 import numpy as np
 
 from gateway.features import DS, L_F
+from gateway.plan.arrival import CruiseArrival, CruiseReference
 from gateway.plan.futures import FutureConfig, FutureSampler, FutureSet
-from gateway.plan.optimize import Optimizer, OptimizerConfig
+from gateway.plan.optimize import Arrival, Optimizer, OptimizerConfig
 from gateway.plan.predictor import Predictor
 from gateway.plan.road import LookAhead, RouteState, RouteTracker
 from gateway.plan.sampling import PastSampler, SamplerConfig, latest_window
@@ -49,13 +50,23 @@ class PlanStepConfig:
     # "physics" (the one the seed model's physics finds cheapest, same cost)
     band_tiebreak: str = "target"
     # keep the trip on schedule: the price of time x clip(1 + late / schedule_tau_s,
-    # schedule_clip), ``late`` the seconds the trip is behind driving at the target since
+    # schedule_clip), ``late`` the seconds the trip is behind its schedule (``arrival``) since
     # the schedule began (the first plan, a new target, or a gap in planning longer
     # than schedule_gap_s); the oracle's time budget as a receding horizon can keep it.
     # 0 = the flat-road price alone
     schedule_tau_s: float = 0.0
     schedule_clip: tuple[float, float] = (0.5, 2.0)
     schedule_gap_s: float = 20.0
+    # what the schedule is: "target" (driving at the target speed) or "cruise" (the time
+    # the truck's own cruise control would take at the target as its set speed:
+    # gateway.plan.arrival, in the seed model's physics; needs the seeds and the route)
+    arrival: str = "target"
+    # cruise control's downhill speed control brakes above set + this [m/s] (5 km/h)
+    arrival_overspeed_mps: float = 5.0 / 3.6
+    # the schedule at the look-ahead's end, on every candidate's own time: each second a
+    # candidate would leave the trip behind its schedule there costs this x the price of
+    # time more (optimize.Arrival); 0 = off
+    arrival_price: float = 0.0
 
 
 def flat_pair(v_target: float, dv: float, l_f: int = L_F) -> np.ndarray:
@@ -77,29 +88,55 @@ def predicted_time_price(pred_pair: np.ndarray, v_target: float, dv: float, ds: 
 
 
 class Schedule:
-    """How far the trip is behind driving at the target, as a factor on the price of
-    time: ``clip(1 + late_s / tau_s, *clip)``. The schedule (re)starts at the first call,
+    """How far the trip is behind its schedule, as a factor on the price of time:
+    ``clip(1 + late_s / tau_s, *clip)``. The schedule is driving at the target, or, with
+    a ``reference`` (:class:`~gateway.plan.arrival.CruiseArrival`), the time the truck's
+    own cruise control would take over the same road. It (re)starts at the first call,
     when the target changes, when time runs backwards and after a gap in planning longer
     than ``gap_s`` (control was elsewhere: the driver's time is not the planner's debt).
     Time and distance are arguments (bus time, trip distance): pure and replayable."""
 
     def __init__(self, tau_s: float, clip: tuple[float, float] = (0.5, 2.0),
-                 gap_s: float = 20.0) -> None:
+                 gap_s: float = 20.0, reference: CruiseArrival | None = None) -> None:
         self.tau_s, self.clip, self.gap_s = float(tau_s), clip, float(gap_s)
+        self.reference = reference
         self._start: tuple[float, float, float] | None = None  # t0, s0, v_target
+        self._ref: CruiseReference | None = None
         self._last_t = -math.inf
         self.late_s = 0.0
 
-    def factor(self, t: float, s: float, v_target: float) -> float:
+    def factor(self, t: float, s: float, v_target: float, v_now: float | None = None,
+               mass_kg: float | None = None) -> float:
+        """``v_now`` and ``mass_kg`` start the reference (the truck's speed and mass at the
+        schedule's start); without a reference they are unused."""
         st = self._start
         if st is None or abs(st[2] - v_target) > 1e-6 or t < self._last_t \
                 or t - self._last_t > self.gap_s or v_target <= 0.0:
             self._start = st = (t, s, v_target)
+            self._ref = None
+            if self.reference is not None and v_target > 0.0:
+                v0 = v_target if v_now is None or not v_now > 0.0 else v_now
+                self._ref = self.reference.start(s, v0, v_target, mass_kg)
         self._last_t = t
-        self.late_s = (t - st[0]) - (s - st[1]) / max(v_target, 0.1)
+        self.late_s = (t - st[0]) - self._due(s)
         if self.tau_s <= 0.0:
             return 1.0
         return float(np.clip(1.0 + self.late_s / self.tau_s, *self.clip))
+
+    def _due(self, s: float) -> float:
+        """Seconds the schedule allows from its start to trip distance ``s``."""
+        assert self._start is not None
+        if self._ref is None:
+            return (s - self._start[1]) / max(self._start[2], 0.1)
+        return self._ref.elapsed(s)
+
+    def budget(self, s_from: float, s_to: float) -> float:
+        """Seconds left to drive from ``s_from`` (where the last :meth:`factor` call was)
+        to ``s_to`` and be on schedule there: the schedule's time between them less how
+        late the trip already is."""
+        if self._start is None:
+            raise PlanningError("the schedule has not started (no factor call yet)")
+        return self._due(s_to) - self._due(s_from) - self.late_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,8 +163,16 @@ class Planner:
         self.optimizer = Optimizer(optimizer)
         self.steps = 0
         self.failures = 0
-        self.schedule = Schedule(self.config.schedule_tau_s, self.config.schedule_clip,
-                                 self.config.schedule_gap_s)
+        c = self.config
+        if c.arrival not in ("target", "cruise"):
+            raise ValueError(f"arrival must be 'target' or 'cruise', got {c.arrival!r}")
+        arrival = None
+        if c.arrival == "cruise":
+            if self.seeds is None:
+                raise ValueError("arrival 'cruise' needs the physics seeds' model")
+            arrival = CruiseArrival(self.seeds.model_at, route, c.arrival_overspeed_mps)
+        self.schedule = Schedule(c.schedule_tau_s, c.schedule_clip, c.schedule_gap_s,
+                                 arrival)
 
     def plan(self, t: float, store: PrimitiveStore | History, v_now: float | None = None, *,
              s_now: float | None = None, v_target: float | None = None,
@@ -205,23 +250,31 @@ class Planner:
             pred = pred[:-2]
         elif c.cost == "time" and self.seeds is not None:
             lam = self.price_of_time(vt, mass_kg)
-        if lam is not None and c.schedule_tau_s > 0.0:
-            factor = self.schedule.factor(float(t), float(s_now), vt)
+        arrival = None
+        if lam is not None and (c.schedule_tau_s > 0.0 or c.arrival_price > 0.0):
+            factor = self.schedule.factor(float(t), float(s_now), vt, v0, mass_kg)
             lam *= factor
+            if c.arrival_price > 0.0:
+                s_end = float(s_now) + L_F * self.optimizer.config.ds
+                arrival = Arrival(self.schedule.budget(float(s_now), s_end),
+                                  c.arrival_price * lam)
         seed_mass = None if self.seeds is None else float(self.seeds.model_at(mass_kg).mass_kg)
         second = None
         if c.band_tiebreak == "physics" and self.seeds is not None:
             # computed by the optimizer for the band's few candidates only
-            second = partial(self._band_physics_costs, fs.futures, v0, vt, lam, mass_kg)
+            second = partial(self._band_physics_costs, fs.futures, v0, vt, lam, mass_kg,
+                             arrival)
         plan = self.optimizer.optimize(t, fs.futures, pred, vt, s_start=s_now, v_start=v0,
                                        time_price=lam, terminal_mass_kg=seed_mass,
-                                       tiebreak=second)
+                                       tiebreak=second, arrival=arrival)
         if seed_mass is not None:
             plan.info["mass_kg"] = seed_mass
         if lam is not None:
             plan.info["time_price"] = lam
-            if c.schedule_tau_s > 0.0:
+            if c.schedule_tau_s > 0.0 or arrival is not None:
                 plan.info["late_s"] = self.schedule.late_s
+            if arrival is not None:
+                plan.info["arrival_budget_s"] = arrival.budget_s
         plan.info.update({"n_sampled": n_sampled, "seed": int(plan.index >= n_sampled),
                           "tier": int(samples.tier), "anchors": int(fs.anchors.shape[0]),
                           "route_state": la.state.value, "s_route": float(la.s_route)})
@@ -243,7 +296,8 @@ class Planner:
         return True
 
     def physics_costs(self, futures: np.ndarray, v0: float, v_target: float,
-                       lam: float | None, mass_kg: float | None) -> np.ndarray:
+                       lam: float | None, mass_kg: float | None,
+                       arrival: Arrival | None = None) -> np.ndarray:
         """(n,) every candidate's cost with the seed model's fuel instead of the
         predictor's (the optimizer's own cost function)."""
         assert self.seeds is not None
@@ -254,13 +308,14 @@ class Planner:
         tr = model.transitions(prev, v, fut[:, :, 2], self.optimizer.config.ds)
         phys = np.zeros_like(fut)
         phys[:, :, 2] = np.where(tr.feasible, tr.fuel_l, np.nan)
-        return self.optimizer.costs(fut, phys, v_target, lam, float(model.mass_kg))[0]
+        return self.optimizer.costs(fut, phys, v_target, lam, float(model.mass_kg),
+                                    arrival)[0]
 
     def _band_physics_costs(self, futures: np.ndarray, v0: float, v_target: float,
                             lam: float | None, mass_kg: float | None,
-                            band: np.ndarray) -> np.ndarray:
+                            arrival: Arrival | None, band: np.ndarray) -> np.ndarray:
         """:meth:`physics_costs` of the candidates ``band`` (the optimizer's tie-break)."""
-        return self.physics_costs(futures[band], v0, v_target, lam, mass_kg)
+        return self.physics_costs(futures[band], v0, v_target, lam, mass_kg, arrival)
 
     def price_of_time(self, v_target: float, mass_kg: float | None = None) -> float:
         """The price of time [L/s] at ``v_target`` in the seed model (cost "time")."""

@@ -88,6 +88,17 @@ class PlannerConfig:
     # cost "time": the price of time follows the trip's schedule (seconds behind driving
     # at the target, over this many seconds: gateway.plan.planner.Schedule); 0 = off
     schedule_tau_s: float = 0.0
+    # what that schedule is: "target" (driving at the target speed) or "cruise" (when
+    # the truck's own cruise control would arrive with the target as its set speed: it
+    # rides above the set speed on descents; gateway.plan.arrival, in the seed model's
+    # physics). "cruise" needs cost "time", the physics seeds and schedule_tau_s > 0
+    arrival: str = "target"
+    # the truck's downhill speed control brakes above its set speed + this [m/s] (5 km/h)
+    cruise_overspeed_mps: float = 5.0 / 3.6
+    # the schedule at the look-ahead's end on every candidate's own time: each second a
+    # candidate would leave the trip behind its schedule there costs this x the price of
+    # time more (gateway.plan.optimize.Arrival); 0 = off. Needs cost "time"
+    arrival_price: float = 0.0
     # candidates per anchor bound: x^2 sampled futures (plus the physics seeds). 16, not
     # the paper's 20: chosen by the 25 ms planning budget (`npc bench plan`) at the same
     # fuel as 20 in the full Table II (README, "planning step"; docs/EVALUATION.md)
@@ -166,6 +177,20 @@ class GatewayConfig:
                '"target" or "physics"', p.band_tiebreak)
         _check(0 <= p.schedule_tau_s <= 3600, "planner.schedule_tau_s", "0..3600 s",
                p.schedule_tau_s)
+        _check(p.arrival in ("target", "cruise"), "planner.arrival", '"target" or "cruise"',
+               p.arrival)
+        if p.arrival == "cruise":
+            _check(p.cost == "time" and p.physics_seeds
+                   and (p.schedule_tau_s > 0 or p.arrival_price > 0),
+                   "planner.arrival", 'cost "time", physics_seeds and schedule_tau_s > 0 '
+                   'or arrival_price > 0 with "cruise"',
+                   (p.cost, p.physics_seeds, p.schedule_tau_s, p.arrival_price))
+        _check(0 <= p.arrival_price <= 20, "planner.arrival_price", "0..20", p.arrival_price)
+        if p.arrival_price > 0:
+            _check(p.cost == "time", "planner.arrival_price", 'cost "time" (a price of time '
+                   'to scale)', p.cost)
+        _check(0 <= p.cruise_overspeed_mps <= 5, "planner.cruise_overspeed_mps", "0..5 m/s",
+               p.cruise_overspeed_mps)
         _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)
         _check(0.5 <= p.seed_under_mps <= 5.0, "planner.seed_under_mps", "0.5..5 m/s",
                p.seed_under_mps)

@@ -223,6 +223,10 @@ def _register_demo(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--predictor", choices=("onnx", "test-double"), default="onnx",
                    help="onnx = the shipped model (default); test-double = a physics "
                    "stand-in to exercise the loop when no model is shipped (not NPC)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="gateway configuration override for the NPC drive, as in npc run "
+                   "(e.g. planner.arrival=\"target\"); PCC and cruise control drive as "
+                   "shipped; repeatable")
     p.add_argument("--json", action="store_true", help="summary JSON as the last line")
     from replay.mcap.start_time import add_argument as add_start_time_argument
 
@@ -234,10 +238,12 @@ def _register_demo(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
 def run_demo_command(args: argparse.Namespace) -> int:
     import json
 
+    from gateway.service.run_cli import parse_override
     from replay.eval.demo import format_comparison, run_demo
 
     res = run_demo(args.out, distance=args.distance, realtime=args.realtime,
-                   predictor=args.predictor, start_time_ns=args.start_time)
+                   predictor=args.predictor, start_time_ns=args.start_time,
+                   overrides=dict(parse_override(o) for o in args.overrides))
     print(format_comparison(res))
     print(f"wrote {args.out}/npc.mcap, cc.mcap, pcc.mcap, summary.json, comparison.png")
     if args.json:

@@ -37,6 +37,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -84,11 +85,24 @@ def load_demo_predictor(kind: str) -> tuple[Any, str]:
     return p, f"onnx {p.info.kind} {p.info.model_id[:8]} ({d.name})"
 
 
-def demo_config(target: float = TARGET_MPS, predictor: str = "onnx") -> Any:
+# what the demo's NPC drive sets beyond the gateway's defaults: it replaces the truck's
+# cruise control at the same set speed, so it keeps cruise control's arrival (which rides
+# over the set speed downhill) rather than the target speed's: every second a candidate
+# would leave the trip behind cruise control's time at the look-ahead's end costs the
+# price of time once more (README "demo", docs/EVALUATION.md "Arriving when cruise
+# control would": the price and the alternatives measured)
+DEMO_SETTINGS: dict[str, Any] = {"planner.arrival": "cruise", "planner.arrival_price": 1.0}
+
+
+def demo_config(target: float = TARGET_MPS, predictor: str = "onnx",
+                overrides: Mapping[str, Any] | None = None) -> Any:
+    """The gateway's configuration for the demo's NPC drive: the defaults, the target,
+    the predictor, :data:`DEMO_SETTINGS`, then ``overrides`` (``npc demo --set``)."""
     from gateway.service.config import load_config
 
     return load_config(None, {"planner.target_speed_mps": target,
-                              "planner.predictor": predictor})
+                              "planner.predictor": predictor, **DEMO_SETTINGS,
+                              **dict(overrides or {})})
 
 
 def _recording_meta(kind: str, label: str, distance: float) -> dict[str, str]:
@@ -97,7 +111,8 @@ def _recording_meta(kind: str, label: str, distance: float) -> dict[str, str]:
 
 
 def run_fast(out: Path, distance: float, predictor_kind: str,
-             start_time_ns: int = 0) -> dict[str, Any]:
+             start_time_ns: int = 0, overrides: Mapping[str, Any] | None = None
+             ) -> dict[str, Any]:
     from gateway.j1939.pgn_table import DEFAULT_DBC
     from gateway.service.core import GatewayCore
     from replay.eval.closed_loop import route_from_road, run_closed_loop
@@ -107,7 +122,7 @@ def run_fast(out: Path, distance: float, predictor_kind: str,
     predictor, label = load_demo_predictor(predictor_kind)
     road = demo_route()
     params = _truck()
-    config = demo_config(TARGET_MPS, predictor_kind)
+    config = demo_config(TARGET_MPS, predictor_kind, overrides)
     core = GatewayCore(config, predictor, route_from_road(road))
     w = RecordingWriter.create(out / "npc.mcap", metadata=_recording_meta("npc", label,
                                                                           distance),
@@ -130,13 +145,14 @@ def run_pcc(out: Path, distance: float, start_time_ns: int = 0
     """The PCC baseline on the same drive (simulated time, through the same core)."""
     from gateway.j1939.pgn_table import DEFAULT_DBC
     from gateway.plan.pcc import build_planner
+    from gateway.service.config import load_config
     from gateway.service.core import GatewayCore
     from replay.eval.closed_loop import route_from_road, run_closed_loop
     from replay.mcap.writer import RecordingWriter
     from replay.truck.scenarios import demo_route
 
     road = demo_route()
-    config = demo_config(TARGET_MPS)
+    config = load_config(None, {"planner.target_speed_mps": TARGET_MPS})  # as shipped
     core = GatewayCore(config, None, route_from_road(road), planner_factory=build_planner)
     w = RecordingWriter.create(out / "pcc.mcap", metadata=_recording_meta("pcc", "pcc",
                                                                           distance),
@@ -222,6 +238,15 @@ def run_cc_equal_speed(distance: float, mean_speed: float, cc_at_target: dict[st
 
 
 # -- separate processes in real time ----------------------------------------------------------
+def toml_setting(key: str, value: Any) -> str:
+    """``KEY=VALUE`` for ``npc run --set`` (the value as TOML)."""
+    if isinstance(value, bool):
+        return f"{key}={'true' if value else 'false'}"
+    if isinstance(value, str):
+        return f"{key}={json.dumps(value)}"
+    return f"{key}={value!r}"
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("", 0))
@@ -244,7 +269,8 @@ def npc_command() -> list[str]:
 
 
 def run_realtime(out: Path, distance: float, predictor_kind: str,
-                 start_time_ns: int = 0) -> dict[str, Any]:
+                 start_time_ns: int = 0, overrides: Mapping[str, Any] | None = None
+                 ) -> dict[str, Any]:
     from replay.truck.scenarios import demo_route
 
     if predictor_kind != "test-double":
@@ -255,7 +281,10 @@ def run_realtime(out: Path, distance: float, predictor_kind: str,
     bus = unique_bus_args()
     gw_cmd = [*npc_command(), "-v", "run", "--route", str(route), "--record",
               str(out / "npc.mcap"), "--target-speed", str(TARGET_MPS),
-              "--set", f'planner.predictor="{predictor_kind}"', *bus]
+              "--set", f'planner.predictor="{predictor_kind}"',
+              *(a for k, v in {**DEMO_SETTINGS, **dict(overrides or {})}.items()
+                for a in ("--set", toml_setting(k, v))),
+              *bus]
     sim_cmd = [*npc_command(), "sim", "--realtime", "--road", "demo", "--distance",
                str(distance), "--set-speed", f"{TARGET_MPS * KMH:.4f}", "--json", *bus]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -411,18 +440,24 @@ def compare(npc: dict[str, Any], cc: dict[str, Any], pcc: dict[str, Any] | None 
 
 
 def run_demo(out: Path, *, distance: float = 10_000.0, realtime: bool = False,
-             predictor: str = "onnx", start_time_ns: int = 0) -> dict[str, Any]:
-    out.mkdir(parents=True, exist_ok=True)
+             predictor: str = "onnx", start_time_ns: int = 0,
+             overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """``overrides``: gateway configuration for the NPC drive only (PCC and cruise
+    control drive as shipped); checked before anything drives."""
     if not 500.0 <= distance <= 10_000.0:
         raise NpcError(f"--distance must be 500..10000 m (the demo route is 10 km), "
                        f"got {distance}")
-    res = (run_realtime if realtime else run_fast)(out, distance, predictor, start_time_ns)
+    demo_config(TARGET_MPS, predictor, overrides)  # a bad key or value fails here
+    out.mkdir(parents=True, exist_ok=True)
+    res = (run_realtime if realtime else run_fast)(out, distance, predictor, start_time_ns,
+                                                   overrides)
     series = res.pop("_series")
     res["cc_equal_speed"], series["cc_equal_speed"] = run_cc_equal_speed(
         distance, res["npc"]["mean_speed_mps"], res["cc"])
     res["comparison"] = compare(res["npc"], res["cc"], res.get("pcc"), res["cc_equal_speed"])
     res["route"] = {"name": "demo", "distance_m": distance, "truck": "default 40 t",
                     "target_speed_mps": TARGET_MPS}
+    res["npc_settings"] = {**DEMO_SETTINGS, **dict(overrides or {})}
     (out / "summary.json").write_text(json.dumps(_clean(res), indent=2) + "\n")
     pred = res["npc"]["predictor"]
     plot_comparison(series, out / "comparison.png",

@@ -418,6 +418,12 @@ class MethodSummary:
     # because no speed was reached by every method (``read_speeds``)
     read_off: dict[str, float] = field(default_factory=dict)
     unread_roads: list[str] = field(default_factory=list)
+    # against cruise control at the same target (its set speed), run by run on the
+    # common roads, not read at a common speed: what a driver who swaps CC for this
+    # method sees (mean fuel saving [%], mean speed difference [m/s], pairs)
+    same_set_saving_vs_cc_pct: float | None = None
+    same_set_speed_vs_cc_mps: float | None = None
+    same_set_pairs: int = 0
 
 
 def read_speeds(per: dict[str, dict[str, list[dict[str, Any]]]], methods: Sequence[str],
@@ -514,7 +520,31 @@ def aggregate(rows: Iterable[dict[str, Any]], methods: Sequence[str] = METHODS,
         fo = fuel("oracle")
         if fo:
             s.gap_to_oracle_pct = 100.0 * (s.fuel_l_per_100km - fo) / fo
+    if "cc" in available:
+        for m in available:
+            if m != "cc" and m not in PSEUDO_METHODS and out[m].missing is None:
+                same_set_speed(out[m], per[m], per["cc"], common)
     return out
+
+
+def same_set_speed(s: MethodSummary, runs: dict[str, list[dict[str, Any]]],
+                   cc: dict[str, list[dict[str, Any]]], roads: Sequence[str]) -> None:
+    """``s``'s figures against cruise control at the same target on ``roads``: its runs
+    paired with CC's by (road, target); the mean fuel saving and speed difference."""
+    cc_at = {(road, float(r["v_target"])): r for road in roads for r in cc.get(road, [])}
+    saving, dv = [], []
+    for road in roads:
+        for r in runs.get(road, []):
+            c = cc_at.get((road, float(r["v_target"])))
+            if c is None or not float(c["fuel_l_per_100km"]) > 0:
+                continue
+            fc = float(c["fuel_l_per_100km"])
+            saving.append(100.0 * (fc - float(r["fuel_l_per_100km"])) / fc)
+            dv.append(float(r["mean_speed_mps"]) - float(c["mean_speed_mps"]))
+    if saving:
+        s.same_set_saving_vs_cc_pct = float(np.mean(saving))
+        s.same_set_speed_vs_cc_mps = float(np.mean(dv))
+        s.same_set_pairs = len(saving)
 
 
 LABELS = {"pcc": "PCC", "pcc_rule": "Rule-based PCC (VECTO-style)", "cc": "CC",
@@ -580,6 +610,13 @@ def reading_notes(summary: dict[str, MethodSummary]) -> list[str]:
     if ref.unread_roads:
         notes.append("Left out of the averages (no mean speed that every method reached): "
                      + ", ".join(ref.unread_roads) + ".")
+    same = [f"{LABELS.get(m, m)} {s.same_set_saving_vs_cc_pct:+.2f} % at "
+            f"{s.same_set_speed_vs_cc_mps:+.2f} m/s" for m, s in summary.items()
+            if s.same_set_saving_vs_cc_pct is not None and s.same_set_speed_vs_cc_mps is not None]
+    if same:
+        pairs = max(s.same_set_pairs for s in summary.values())
+        notes.append("Against cruise control at the same set speed (run by run, fuel saving "
+                     f"at mean speed difference, {pairs} runs each): " + "; ".join(same) + ".")
     return ["", *notes] if notes else []
 
 
@@ -595,7 +632,10 @@ def json_methods(summary: dict[str, MethodSummary]) -> dict[str, Any]:
                       "saving_vs_cc_pct": s.saving_vs_cc_pct,
                       "gap_to_oracle_pct": s.gap_to_oracle_pct, "roads": s.roads,
                       "runs": s.runs, "failed_runs": s.failed_runs,
-                      "read_off": s.read_off, "unread_roads": s.unread_roads})
+                      "read_off": s.read_off, "unread_roads": s.unread_roads,
+                      "same_set_saving_vs_cc_pct": s.same_set_saving_vs_cc_pct,
+                      "same_set_speed_vs_cc_mps": s.same_set_speed_vs_cc_mps,
+                      "same_set_pairs": s.same_set_pairs})
         out[m] = d
     return out
 

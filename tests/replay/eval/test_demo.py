@@ -25,6 +25,9 @@ def test_demo_writes_recordings_summary_and_plot(tmp_path, capsys):
             assert summary[run][key] > 0
         assert 1490 < summary[run]["distance_m"] < 1600
     assert "TEST DOUBLE" in summary["npc"]["predictor"]
+    # the demo's NPC keeps cruise control's arrival: said in the summary
+    assert summary["npc_settings"] == {"planner.arrival": "cruise",
+                                       "planner.arrival_price": 1.0}
     assert summary["npc"]["tsc1_frames"] > 1000 and summary["npc"]["plans"] > 10
     # cruise control at NPC's mean speed: the fuel comparison that does not reward slowness
     eq, cmp_ = summary["cc_equal_speed"], summary["comparison"]
@@ -73,3 +76,21 @@ def test_demo_with_shipped_model(tmp_path):
     assert main(["demo", "--out", str(out), "--distance", "1500"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["npc"]["predictor"].startswith("onnx")
+
+
+def test_demo_settings_are_overridable_and_checked_before_anything_drives(tmp_path, capsys):
+    from replay.eval.demo import DEMO_SETTINGS, demo_config, toml_setting
+
+    assert demo_config().planner.arrival == DEMO_SETTINGS["planner.arrival"] == "cruise"
+    cfg = demo_config(overrides={"planner.arrival": "target"})
+    assert cfg.planner.arrival == "target" and cfg.planner.arrival_price == 1.0
+    out = tmp_path / "bad"
+    assert main(["demo", "--out", str(out), "--distance", "1000", "--predictor",
+                 "test-double", "--set", "planner.arrival=\"soon\""]) != 0
+    assert "planner.arrival" in capsys.readouterr().err
+    assert not out.exists()  # nothing drove, nothing written
+    # the realtime gateway gets the same settings as npc run --set arguments (TOML values)
+    from gateway.service.run_cli import parse_override
+
+    for key, value in {**DEMO_SETTINGS, "planner.physics_seeds": False, "x": 16}.items():
+        assert parse_override(toml_setting(key, value)) == (key, value)

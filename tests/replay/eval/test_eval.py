@@ -86,6 +86,30 @@ def test_aggregate_compares_on_common_roads_only() -> None:
     assert s["pcc"].saving_vs_cc_pct == pytest.approx(100 * 3.0 / 33.0)
 
 
+def test_the_same_set_speed_figures_pair_each_run_with_cruise_control_at_its_target() -> None:
+    rows = _rows("cc", "r1", lambda v: 40.0, bias=0.3) + _rows("cc", "r2", lambda v: 30.0,
+                                                               bias=0.3)
+    rows += _rows("npc_nvformer", "r1", lambda v: 38.0, bias=0.1)  # 5 % less, 0.2 slower
+    rows += _rows("npc_nvformer", "r2", lambda v: 30.0, bias=0.3)  # the same
+    rows += _rows("pcc", "r1", lambda v: 36.0, targets=(20.0, 21.0), bias=0.3)
+    rows += _rows("pcc", "r2", lambda v: 30.0, targets=(20.0, 21.0, 23.0), bias=0.3)
+    s = ev.aggregate(rows, ("pcc", "cc", "npc_nvformer"))
+    n = s["npc_nvformer"]
+    assert n.same_set_saving_vs_cc_pct == pytest.approx(2.5)
+    assert n.same_set_speed_vs_cc_mps == pytest.approx(-0.1)
+    assert n.same_set_pairs == 6
+    assert s["pcc"].same_set_pairs == 5  # only the targets it drove
+    assert s["pcc"].same_set_saving_vs_cc_pct == pytest.approx(100 * 4.0 / 40.0 * 2 / 5)
+    assert s["cc"].same_set_saving_vs_cc_pct is None  # not against itself
+    table = ev.markdown_table(s)
+    assert "at the same set speed" in table and "NPC NVFormer +2.50 % at -0.10 m/s" in table
+    assert ev.json_methods(s)["npc_nvformer"]["same_set_pairs"] == 6
+    # without cruise control among the methods: no such figures, no note
+    alone = ev.aggregate([r for r in rows if r["method"] != "cc"], ("pcc", "npc_nvformer"))
+    assert alone["npc_nvformer"].same_set_saving_vs_cc_pct is None
+    assert "same set speed" not in ev.markdown_table(alone)
+
+
 def test_method_without_runs_is_missing_not_zero() -> None:
     s = ev.aggregate(_rows("pcc", "r1", lambda v: 30.0), ("pcc", "oracle"))
     assert s["oracle"].missing == "no completed runs"
