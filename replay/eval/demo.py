@@ -15,10 +15,15 @@ is the product's claim at the same set speed: at least 2 % less fuel than CC at 
 speed within 0.2 m/s of CC's (or faster).
 
 * Simulated time (default): truck and gateway in one process (``replay.eval.closed_loop``).
-* ``realtime=True``: truck (``npc sim --realtime``) and gateway (``npc run``) as separate
+* ``realtime=True``: truck (``npc sim --realtime --no-world``: the same bare truck as
+  the simulated drives) and gateway (``npc run`` with the demo's settings) as separate
   processes over ``udp_multicast`` on a group/port unique to the run; the gateway's
   recording is ``npc.mcap`` (its TSC1 frames are checked: checksum, counter, period).
   The cruise-control and PCC baselines are always simulated.
+
+The NPC drive keeps cruise control's arrival (:data:`DEMO_SETTINGS`; ``overrides``,
+``npc demo --set``, change it), since the claim is against cruise control at the same
+set speed.
 
 Without a shipped model the demo stops with a clear message; ``predictor="test-double"``
 runs the loop with the physics test double instead, and every output says so.
@@ -285,8 +290,11 @@ def run_realtime(out: Path, distance: float, predictor_kind: str,
               *(a for k, v in {**DEMO_SETTINGS, **dict(overrides or {})}.items()
                 for a in ("--set", toml_setting(k, v))),
               *bus]
+    # the truck of the simulated drives (_rig): no trip conditions, so that NPC here and
+    # the simulated cruise control and PCC drive the same truck
     sim_cmd = [*npc_command(), "sim", "--realtime", "--road", "demo", "--distance",
-               str(distance), "--set-speed", f"{TARGET_MPS * KMH:.4f}", "--json", *bus]
+               str(distance), "--set-speed", f"{TARGET_MPS * KMH:.4f}", "--no-world",
+               "--json", *bus]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     gw_log = (out / "gateway.log").open("w")
     gw = subprocess.Popen(gw_cmd, stdout=gw_log, stderr=subprocess.STDOUT, env=env)

@@ -130,6 +130,10 @@ def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-noise", action="store_true", help="exact sensor values")
     p.add_argument("--json", action="store_true", help="JSON summary as the last line")
     add_world_argument(p)
+    p.add_argument("--no-world", action="store_true",
+                   help="no trip conditions at all (no wind, road state or ECU errors; the "
+                   "ECU reports the true mass): the truck exactly as given, as npc demo's "
+                   "simulated drives (overrides --world)")
 
 
 def _register_fleet(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -268,10 +272,13 @@ def run_sim(args: argparse.Namespace) -> int:
     cfg, tick = _rig_config(args)
     from replay.truck.world import draw_conditions
 
-    cond = draw_conditions(args.world, args.seed, args.seed, gross_mass_kg=params.gross_mass_kg)
-    params = cond.apply(params)
-    cfg = replace(cfg, ecus=cond.ecu_config(cfg.ecus))
-    rig = TruckRig(params, road, controller, cfg, v0=v0, world=cond.along(road))
+    cond = None if args.no_world else draw_conditions(args.world, args.seed, args.seed,
+                                                      gross_mass_kg=params.gross_mass_kg)
+    if cond is not None:
+        params = cond.apply(params)
+        cfg = replace(cfg, ecus=cond.ecu_config(cfg.ecus))
+    rig = TruckRig(params, road, controller, cfg, v0=v0,
+                   world=None if cond is None else cond.along(road))
     if v0 > 0 and isinstance(controller, CruiseController):
         controller.reset(rig.steady_torque_pct())  # rolling start: cruise already holding v0
     stats = _TopGearStats(rig, params.gearbox.n_gears)
@@ -287,7 +294,7 @@ def run_sim(args: argparse.Namespace) -> int:
     else:
         result, monitor = _run_fast(args, rig, distance, meta, run_simulated, stats, tick)
     summary = _sim_summary(args, params, road, rig, result, stats, monitor)
-    summary["world"] = cond.to_dict()
+    summary["world"] = None if cond is None else cond.to_dict()
     _report_sim(args, summary)
     return 0
 

@@ -99,12 +99,30 @@ def _group(offset: int) -> tuple[str, int]:
     return f"239.74.{n}.{(os.getpid() % 200) + 1}", 40000 + (os.getpid() * 3 + offset) % 20000
 
 
+def _interrupt(proc: subprocess.Popen, tries: int = 4, wait_s: float = 15.0) -> None:
+    """Ctrl-C, as a user stops ``can.logger``; once more each ``wait_s`` it is still
+    running (a first SIGINT has been seen to go unanswered under load in `make test`,
+    cause not found); still running after ``tries``: its threads' stacks in the failure."""
+    for _ in range(tries):
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.communicate(timeout=wait_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+    proc.send_signal(signal.SIGABRT)
+    out, _ = proc.communicate(timeout=30)
+    pytest.fail(f"can.logger did not stop on SIGINT; its stacks:\n{out.decode()[-4000:]}")
+
+
 def test_python_can_logger_and_player_cli(tmp_path: Path) -> None:
     group, port = _group(1)
     out = tmp_path / "log.mcap"
     logger = subprocess.Popen(
         [
             PY,
+            "-X",
+            "faulthandler",  # SIGABRT dumps where it is, should it not stop (below)
             "-m",
             "can.logger",
             "-f",
@@ -142,8 +160,7 @@ def test_python_can_logger_and_player_cli(tmp_path: Path) -> None:
                 time.sleep(0.002)
         time.sleep(1.0)  # the logger reads 50 datagrams in milliseconds; generous margin
     finally:
-        logger.send_signal(signal.SIGINT)
-        logger.communicate(timeout=60)
+        _interrupt(logger)
     got = list(can.LogReader(out))
     assert [(m.arbitration_id, bytes(m.data)) for m in got] == [
         (m.arbitration_id, bytes(m.data)) for m in sent

@@ -178,3 +178,18 @@ def test_world_conditions_in_the_json(capsys) -> None:
     assert k1["world"]["tyre_class"] in "BCDE" and k1["world"]["ecu_mass_kg"] > 0
     assert k1["fuel_l"] != k0["fuel_l"]
     assert main(["sim", "--road", "flat", "--world", "-1"]) == 2
+
+
+def test_no_world_is_the_demos_simulated_truck(capsys) -> None:
+    """``--no-world`` (what ``npc demo --realtime`` runs the truck with): no trip
+    conditions, the same truck as the demo's simulated cruise control and PCC."""
+    from replay.eval.demo import cc_drive
+
+    bare = sim_json(capsys, "--road", "demo", "--distance", "2000", "--set-speed", "79.2",
+                    "--no-world")
+    k0 = sim_json(capsys, "--road", "demo", "--distance", "2000", "--set-speed", "79.2",
+                  "--world", "0")
+    assert bare["world"] is None and k0["world"]["k"] == 0.0
+    demo, _ = cc_drive(2000.0, 79.2 / 3.6)
+    assert bare["fuel_l"] == pytest.approx(demo["fuel_l"], rel=0.01)
+    assert bare["mean_speed_mps"] == pytest.approx(demo["mean_speed_mps"], abs=0.1)
