@@ -94,3 +94,21 @@ def test_demo_settings_are_overridable_and_checked_before_anything_drives(tmp_pa
 
     for key, value in {**DEMO_SETTINGS, "planner.physics_seeds": False, "x": 16}.items():
         assert parse_override(toml_setting(key, value)) == (key, value)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HAVE_MODEL, reason="no shipped model in models/artifacts/nvformer")
+def test_the_demo_meets_its_claim_on_the_whole_route(tmp_path):
+    """The product's claim on `make demo`'s drive (simulated time, deterministic): with
+    the shipped model NPC uses at least 2 % less fuel than cruise control at the same set
+    speed, within 0.2 m/s of its mean speed; PCC is in the summary. A retrained model or
+    a planner change that loses it fails here, not in front of a new user."""
+    from replay.eval.demo import run_demo
+
+    res = run_demo(tmp_path / "demo")
+    cmp_ = res["comparison"]
+    assert cmp_["meets_target"], cmp_
+    assert cmp_["fuel_saving_pct"] >= 2.0 and cmp_["speed_diff_mps"] >= -0.2
+    assert res["npc"]["plan_failures"] <= 2 and res["npc"]["engaged_share"] > 0.8
+    assert 30.0 < res["pcc"]["fuel_l_per_100km"] < res["cc"]["fuel_l_per_100km"]
+    assert "pcc_saving_vs_cc_pct" in cmp_ and (tmp_path / "demo" / "comparison.png").is_file()
