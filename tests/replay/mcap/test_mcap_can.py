@@ -110,9 +110,13 @@ def _interrupt(proc: subprocess.Popen, tries: int = 4, wait_s: float = 15.0) -> 
             return
         except subprocess.TimeoutExpired:
             continue
+    status = Path(f"/proc/{proc.pid}/status")
+    sig = [ln for ln in status.read_text().splitlines() if ln.startswith("Sig")] \
+        if status.exists() else []  # which signals it ignores, blocks, catches (hex masks)
     proc.send_signal(signal.SIGABRT)
     out, _ = proc.communicate(timeout=30)
-    pytest.fail(f"can.logger did not stop on SIGINT; its stacks:\n{out.decode()[-4000:]}")
+    pytest.fail(f"can.logger did not stop on SIGINT ({sig}); its stacks:\n"
+                f"{out.decode()[-4000:]}")
 
 
 def test_python_can_logger_and_player_cli(tmp_path: Path) -> None:
@@ -123,8 +127,14 @@ def test_python_can_logger_and_player_cli(tmp_path: Path) -> None:
             PY,
             "-X",
             "faulthandler",  # SIGABRT dumps where it is, should it not stop (below)
-            "-m",
-            "can.logger",
+            "-c",
+            # Ctrl-C raises KeyboardInterrupt in the logger whatever SIGINT state it
+            # inherits (a process ignoring SIGINT passes that on to what it starts)
+            "import runpy, signal, sys"
+            "; signal.signal(signal.SIGINT, signal.default_int_handler)"
+            "; signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})"
+            "; sys.argv[0] = 'can.logger'"
+            "; runpy.run_module('can.logger', run_name='__main__', alter_sys=True)",
             "-f",
             str(out),
             "-i",
