@@ -40,6 +40,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", action="store_true",
                         help="add the physics seeds (planner.physics_seeds: the spec-sheet "
                              "DP's member profiles, 40 t) to the candidates")
+    parser.add_argument("--gateway", action="store_true",
+                        help="the planner exactly as npc run builds it from its configuration "
+                             "(the shipped defaults: price of time, physics seeds and "
+                             "tie-break; --candidates sets planner.x), instead of the bare "
+                             "planner (the paper's cost, --seeds optional)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE",
+                        help="with --gateway: a configuration override, as in npc run "
+                             "(e.g. planner.arrival=\"cruise\"); repeatable")
     parser.add_argument("--iterations", type=int, default=200, help="timed steps")
     parser.add_argument("--warmup", type=int, default=10, help="untimed steps first")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
@@ -100,13 +109,32 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
     s_route = np.arange(0.0, s_now + 20_000.0, 50.0)
     route = Route.from_arrays(s_route, 300.0 + 25.0 * np.sin(s_route / 1400.0)
                               + 6.0 * np.sin(s_route / 380.0))
+    overrides = list(getattr(args, "overrides", []) or [])
+    gateway_config = None
+    if getattr(args, "gateway", False):
+        from gateway.service.config import load_config
+        from gateway.service.run_cli import parse_override
+
+        gateway_config = load_config(None, {"planner.x": x, "planner.target_speed_mps": 22.0,
+                                            **dict(parse_override(o) for o in overrides)})
+    elif overrides:
+        raise ConfigError("bench plan: --set needs --gateway (the gateway's planner)")
+
+    def build(pred: Any, seeds: Any) -> Any:
+        if gateway_config is not None:
+            from gateway.service.core import planner_from_config
+
+            return planner_from_config(gateway_config, pred, RouteTracker(route))
+        return Planner(pred, RouteTracker(route), futures=FutureConfig(x=x), seeds=seeds)
+
     seeds = None
-    if getattr(args, "seeds", False):
+    if getattr(args, "seeds", False) and gateway_config is None:
         from gateway.plan.pcc import PccVehicleModel
         from gateway.plan.seeds import PhysicsSeeds
 
         seeds = PhysicsSeeds(PccVehicleModel(mass_kg=40_000.0))
-    planner = Planner(predictor, RouteTracker(route), futures=FutureConfig(x=x), seeds=seeds)
+    planner = build(predictor, seeds)
+    seeds = planner.seeds
     v_now = 22.0
 
     walk = Walk(planner.route, s_now)
@@ -152,6 +180,9 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         parts["past"].append((t4 - t3) * 1e3)
     figures: dict[str, float | int | str] = {
         "predictor": name,
+        "planner": ("gateway configuration" + (f" with {', '.join(overrides)}" if overrides
+                                               else "")) if gateway_config is not None
+        else "bare (paper's cost)" + (", physics seeds" if seeds is not None else ""),
         "candidates": x * x,
         "seeds": planner.plan(0.0, store, v_now, s_now=s_now).n_candidates - x * x,
         "iterations": args.iterations,
@@ -171,8 +202,7 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         from gateway.plan.predict import load_predictor
 
         naive = load_predictor(_model_dir(args), threads=args.threads, naive=True)
-        naive_planner = Planner(naive, RouteTracker(route), futures=FutureConfig(x=x),
-                                seeds=seeds)
+        naive_planner = build(naive, seeds)
         naive_planner.plan(0.0, store, v_now, s_now=s_now)
         naive_ms, _ = _time_steps(naive_planner, store, v_now, s_now, args.naive_iterations,
                                   Walk(naive_planner.route, s_now))

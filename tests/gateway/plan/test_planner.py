@@ -152,6 +152,26 @@ def test_bench_plan_with_seeds_times_the_prepared_and_the_cold_step():
     assert plain["prepare_p50_ms"] == 0.0  # no seeds: nothing to prepare
 
 
+def test_bench_plan_can_time_the_gateways_own_planner_and_its_settings():
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    base = ["--candidates", "36", "--iterations", "3", "--warmup", "0", "--test-double"]
+    gw = run(parser.parse_args([*base, "--gateway"]))
+    assert gw["planner"] == "gateway configuration" and int(gw["seeds"]) >= 3
+    assert gw["candidates"] == 36 and gw["prepare_p50_ms"] > 0  # its seeds are prepared
+    cruise = run(parser.parse_args([*base, "--gateway", "--set", 'planner.arrival="cruise"',
+                                    "--set", "planner.arrival_price=1"]))
+    assert "planner.arrival" in str(cruise["planner"]) and cruise["p50_ms"] > 0
+    bare = run(parser.parse_args(base))
+    assert str(bare["planner"]).startswith("bare") and bare["seeds"] == 0
+    from gateway.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--gateway"):
+        run(parser.parse_args([*base, "--set", "planner.x=4"]))
+    with pytest.raises(ConfigError, match=r"planner\.arrival"):
+        run(parser.parse_args([*base, "--gateway", "--set", 'planner.arrival="soon"']))
+
+
 def test_bench_plan_with_shipped_model_measures_speedup_vs_naive():
     from gateway.plan.predict import default_model_dir
 
