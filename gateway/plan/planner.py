@@ -67,6 +67,12 @@ class PlanStepConfig:
     # candidate would leave the trip behind its schedule there costs this x the price of
     # time more (optimize.Arrival); 0 = off
     arrival_price: float = 0.0
+    # the fuel the optimizer ranks by: (1 - w) x the predictor's + w x the seed model's
+    # physics (the spec-sheet driveline at the bus's mass), point by point where the
+    # physics can drive the candidate (the predictor's alone where it cannot); 0 = the
+    # predictor's alone, 1 = the physics' alone (the seeds' model as the predictor).
+    # The plan's torque and engine speed stay the predictor's; needs the seeds
+    physics_weight: float = 0.0
 
 
 def flat_pair(v_target: float, dv: float, l_f: int = L_F) -> np.ndarray:
@@ -166,6 +172,10 @@ class Planner:
         c = self.config
         if c.arrival not in ("target", "cruise"):
             raise ValueError(f"arrival must be 'target' or 'cruise', got {c.arrival!r}")
+        if not 0.0 <= c.physics_weight <= 1.0:
+            raise ValueError(f"physics_weight must be in [0, 1], got {c.physics_weight}")
+        if c.physics_weight > 0.0 and self.seeds is None:
+            raise ValueError("physics_weight > 0 needs the physics seeds' model")
         arrival = None
         if c.arrival == "cruise":
             if self.seeds is None:
@@ -259,12 +269,15 @@ class Planner:
                 arrival = Arrival(self.schedule.budget(float(s_now), s_end),
                                   c.arrival_price * lam)
         seed_mass = None if self.seeds is None else float(self.seeds.model_at(mass_kg).mass_kg)
+        ranked = pred
+        if c.physics_weight > 0.0 and self.seeds is not None:
+            ranked = self.blend_fuel(fs.futures, pred, v0, c.physics_weight, mass_kg)
         second = None
         if c.band_tiebreak == "physics" and self.seeds is not None:
             # computed by the optimizer for the band's few candidates only
             second = partial(self._band_physics_costs, fs.futures, v0, vt, lam, mass_kg,
                              arrival)
-        plan = self.optimizer.optimize(t, fs.futures, pred, vt, s_start=s_now, v_start=v0,
+        plan = self.optimizer.optimize(t, fs.futures, ranked, vt, s_start=s_now, v_start=v0,
                                        time_price=lam, terminal_mass_kg=seed_mass,
                                        tiebreak=second, arrival=arrival)
         if seed_mass is not None:
@@ -295,21 +308,41 @@ class Planner:
         self.seeds.prepare(float(v_next), float(v_target), lookahead.theta, mass_kg)
         return True
 
-    def physics_costs(self, futures: np.ndarray, v0: float, v_target: float,
-                       lam: float | None, mass_kg: float | None,
-                       arrival: Arrival | None = None) -> np.ndarray:
-        """(n,) every candidate's cost with the seed model's fuel instead of the
-        predictor's (the optimizer's own cost function)."""
+    def physics_fuel(self, futures: np.ndarray, v0: float, mass_kg: float | None
+                     ) -> np.ndarray:
+        """(n, l_f) the seed model's fuel [L] per segment of every candidate (NaN where
+        its driveline cannot drive the segment: more than full load, or the brake)."""
         assert self.seeds is not None
         model = self.seeds.model_at(mass_kg)
         fut = np.asarray(futures, dtype=np.float64)
         v = fut[:, :, 0]
         prev = np.concatenate([np.full((v.shape[0], 1), float(v0)), v[:, :-1]], axis=1)
         tr = model.transitions(prev, v, fut[:, :, 2], self.optimizer.config.ds)
+        return np.where(tr.feasible, tr.fuel_l, np.nan)
+
+    def blend_fuel(self, futures: np.ndarray, pred: np.ndarray, v0: float, weight: float,
+                   mass_kg: float | None) -> np.ndarray:
+        """``pred`` with its fuel (1 - weight) x its own + weight x :meth:`physics_fuel`
+        where that is finite (a copy; torque and engine speed unchanged)."""
+        phys = self.physics_fuel(futures, v0, mass_kg)
+        out = np.array(pred, dtype=np.float64)
+        model_fuel = out[:, :, 2]
+        out[:, :, 2] = np.where(np.isfinite(phys),
+                                (1.0 - weight) * model_fuel + weight * np.nan_to_num(phys),
+                                model_fuel)
+        return out
+
+    def physics_costs(self, futures: np.ndarray, v0: float, v_target: float,
+                       lam: float | None, mass_kg: float | None,
+                       arrival: Arrival | None = None) -> np.ndarray:
+        """(n,) every candidate's cost with the seed model's fuel instead of the
+        predictor's (the optimizer's own cost function)."""
+        assert self.seeds is not None
+        fut = np.asarray(futures, dtype=np.float64)
         phys = np.zeros_like(fut)
-        phys[:, :, 2] = np.where(tr.feasible, tr.fuel_l, np.nan)
-        return self.optimizer.costs(fut, phys, v_target, lam, float(model.mass_kg),
-                                    arrival)[0]
+        phys[:, :, 2] = self.physics_fuel(fut, v0, mass_kg)
+        return self.optimizer.costs(fut, phys, v_target, lam,
+                                    float(self.seeds.model_at(mass_kg).mass_kg), arrival)[0]
 
     def _band_physics_costs(self, futures: np.ndarray, v0: float, v_target: float,
                             lam: float | None, mass_kg: float | None,

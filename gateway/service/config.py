@@ -99,6 +99,10 @@ class PlannerConfig:
     # candidate would leave the trip behind its schedule there costs this x the price of
     # time more (gateway.plan.optimize.Arrival); 0 = off. Needs cost "time"
     arrival_price: float = 0.0
+    # NPC ranks candidates by (1 - w) x the model's fuel + w x the physics seeds' spec-sheet
+    # fuel at the mass estimate (gateway.plan.planner.PlanStepConfig.physics_weight): a
+    # grey-box blend; 0 = the model alone. Needs physics_seeds
+    physics_weight: float = 0.0
     # candidates per anchor bound: x^2 sampled futures (plus the physics seeds). 16, not
     # the paper's 20: chosen by the 25 ms planning budget (`npc bench plan`) at the same
     # fuel as 20 in the full Table II (README, "planning step"; docs/EVALUATION.md)
@@ -189,6 +193,10 @@ class GatewayConfig:
         if p.arrival_price > 0:
             _check(p.cost == "time", "planner.arrival_price", 'cost "time" (a price of time '
                    'to scale)', p.cost)
+        _check(0 <= p.physics_weight <= 1, "planner.physics_weight", "0..1", p.physics_weight)
+        if p.physics_weight > 0:
+            _check(p.physics_seeds, "planner.physics_weight", "physics_seeds = true (the "
+                   "spec-sheet model to blend)", p.physics_seeds)
         _check(0 <= p.cruise_overspeed_mps <= 5, "planner.cruise_overspeed_mps", "0..5 m/s",
                p.cruise_overspeed_mps)
         _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)

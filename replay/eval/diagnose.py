@@ -342,6 +342,8 @@ def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[
     price = lam if lam > 0.0 else None
     c_true, feasible = cost.of(fut, st.v_target, lam)
     second = None
+    weight = 0.0 if planner is None or planner.seeds is None \
+        else float(planner.config.physics_weight)
     if planner is not None and planner.config.band_tiebreak == "physics" \
             and planner.seeds is not None:
         second = planner.physics_costs(fut, st.v0, st.v_target, price, None)
@@ -359,6 +361,8 @@ def _state_figures(st: _State, cost: TrueCost, opt: Optimizer, predictors: dict[
     row["band_regret"] = float(c_true[truth_pick]) - best if feasible[truth_pick] else math.nan
     for name, pred in predictors.items():
         p = np.asarray(pred.predict(st.samples, st.latest, fut), dtype=np.float64)
+        if weight > 0.0:  # the drive's planner ranks by the blended fuel
+            p = planner.blend_fuel(fut, p, st.v0, weight, None)
         row[f"{name}.speed_price"] = speed_price(pred, cost.truth, st.samples, st.latest,
                                                  st.v_target, fut.shape[1])
         pc = opt.costs(fut, p, st.v_target, price)[0]

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from gateway.errors import ConfigError
 from gateway.features import DS, L_F
 from gateway.plan.futures import FutureConfig
 from gateway.plan.optimize import Optimizer, OptimizerConfig
@@ -17,6 +18,7 @@ from gateway.plan.road import Route, RouteTracker
 from gateway.plan.seeds import PhysicsSeeds, dedupe, futures_from_speeds
 from gateway.plan.testing import PhysicsTestDoublePredictor
 from gateway.plan.types import PlanningError
+from gateway.service.config import load_config
 from tests.gateway.plan.test_planner import filled_store
 
 MODEL = PccVehicleModel(mass_kg=40_000.0)
@@ -409,3 +411,56 @@ def test_the_seeds_lower_window_follows_the_configuration_inside_the_supervisors
         lows.append(float(v.min()))
     # (the grid through the target covers the window: its lowest point may lie a step below)
     assert lows[0] >= 22.0 - 1.0 - 0.1 and lows[1] < lows[0] - 0.5
+
+
+class _FlatFuelPredictor:
+    """Every candidate burns the same 0.02 L per segment: a model that cannot rank."""
+
+    def predict(self, samples, latest, futures):
+        out = np.zeros((futures.shape[0], futures.shape[1], 3), dtype=np.float32)
+        out[:, :, 0], out[:, :, 1], out[:, :, 2] = 500.0, 1200.0, 0.02
+        return out
+
+
+def test_the_physics_weight_blends_the_fuel_the_optimizer_ranks_by():
+    st = filled_store()
+    opt = OptimizerConfig(indifference=0.0)
+
+    def planner(w: float) -> Planner:
+        return Planner(_FlatFuelPredictor(), _route(), futures=FutureConfig(x=6),
+                       config=PlanStepConfig(cost="time", physics_weight=w),
+                       optimizer=opt, seeds=PhysicsSeeds(MODEL))
+
+    full = planner(1.0)
+    step = full.step(0.0, st, 22.0, v_target=22.0)
+    fut = step.futures.futures
+    # the recorded predictions stay the model's; the ranking is the physics' alone
+    assert np.all(step.predictions[:, :, 2] == np.float32(0.02))
+    phys = full.physics_fuel(fut, 22.0, None)
+    assert np.isfinite(phys).any() and np.nanmax(phys) > np.nanmin(phys)
+    blended = full.blend_fuel(fut, step.predictions, 22.0, 1.0, None)
+    expect = full.optimizer.costs(fut, blended, 22.0, step.plan.info["time_price"])[0]
+    assert step.plan.index == int(np.nanargmin(expect))
+    np.testing.assert_allclose(step.plan.costs, expect)
+    # half and half, point by point; the model's fuel where the physics cannot drive it
+    half = full.blend_fuel(fut, step.predictions, 22.0, 0.5, None)[:, :, 2]
+    np.testing.assert_allclose(half, np.where(np.isfinite(phys), 0.5 * 0.02 + 0.5 * phys,
+                                              0.02), rtol=1e-6)
+    # weight 0: the model's fuel alone (every sampled candidate costs the same fuel)
+    none = planner(0.0).step(0.0, st, 22.0, v_target=22.0)
+    plain = full.optimizer.costs(fut, none.predictions, 22.0, none.plan.info["time_price"])[0]
+    np.testing.assert_allclose(none.plan.costs, plain)
+
+
+def test_the_physics_weight_needs_the_seed_model_and_a_share():
+    with pytest.raises(ValueError, match="physics seeds"):
+        Planner(_FlatFuelPredictor(), _route(), config=PlanStepConfig(physics_weight=0.5))
+    with pytest.raises(ValueError, match="physics_weight"):
+        Planner(_FlatFuelPredictor(), _route(), config=PlanStepConfig(physics_weight=1.5),
+                seeds=PhysicsSeeds(MODEL))
+    # the gateway's configuration: a share 0..1, and the seeds to blend with
+    assert load_config(None, {"planner.physics_weight": 0.5}).planner.physics_weight == 0.5
+    for bad in ({"planner.physics_weight": -0.1}, {"planner.physics_weight": 1.1},
+                {"planner.physics_weight": 0.5, "planner.physics_seeds": False}):
+        with pytest.raises(ConfigError, match="physics_weight"):
+            load_config(None, bad)
