@@ -73,6 +73,10 @@ class PlanStepConfig:
     # predictor's alone, 1 = the physics' alone (the seeds' model as the predictor).
     # The plan's torque and engine speed stay the predictor's; needs the seeds
     physics_weight: float = 0.0
+    # the plan's torque and engine speed (the controller's feed-forward, and its cue to
+    # coast at 0 %): "model" (the predictor's) or "physics" (the seed model's, where it
+    # can drive the segment; the predictor's elsewhere); needs the seeds
+    feedforward: str = "model"
 
 
 def flat_pair(v_target: float, dv: float, l_f: int = L_F) -> np.ndarray:
@@ -176,6 +180,11 @@ class Planner:
             raise ValueError(f"physics_weight must be in [0, 1], got {c.physics_weight}")
         if c.physics_weight > 0.0 and self.seeds is None:
             raise ValueError("physics_weight > 0 needs the physics seeds' model")
+        if c.feedforward not in ("model", "physics"):
+            raise ValueError(f"feedforward must be 'model' or 'physics', got "
+                             f"{c.feedforward!r}")
+        if c.feedforward == "physics" and self.seeds is None:
+            raise ValueError("feedforward 'physics' needs the physics seeds' model")
         arrival = None
         if c.arrival == "cruise":
             if self.seeds is None:
@@ -270,8 +279,9 @@ class Planner:
                                   c.arrival_price * lam)
         seed_mass = None if self.seeds is None else float(self.seeds.model_at(mass_kg).mass_kg)
         ranked = pred
-        if c.physics_weight > 0.0 and self.seeds is not None:
-            ranked = self.blend_fuel(fs.futures, pred, v0, c.physics_weight, mass_kg)
+        ff = c.feedforward == "physics"
+        if (c.physics_weight > 0.0 or ff) and self.seeds is not None:
+            ranked = self.blend(fs.futures, pred, v0, c.physics_weight, mass_kg, ff)
         second = None
         if c.band_tiebreak == "physics" and self.seeds is not None:
             # computed by the optimizer for the band's few candidates only
@@ -308,29 +318,42 @@ class Planner:
         self.seeds.prepare(float(v_next), float(v_target), lookahead.theta, mass_kg)
         return True
 
-    def physics_fuel(self, futures: np.ndarray, v0: float, mass_kg: float | None
-                     ) -> np.ndarray:
-        """(n, l_f) the seed model's fuel [L] per segment of every candidate (NaN where
-        its driveline cannot drive the segment: more than full load, or the brake)."""
+    def physics_predictions(self, futures: np.ndarray, v0: float, mass_kg: float | None
+                            ) -> np.ndarray:
+        """(n, l_f, 3) the seed model's engine torque [%], engine speed [rpm] and fuel [L]
+        per segment of every candidate, the predictor's channels (NaN where its driveline
+        cannot drive the segment: more than full load, or the brake)."""
         assert self.seeds is not None
         model = self.seeds.model_at(mass_kg)
         fut = np.asarray(futures, dtype=np.float64)
         v = fut[:, :, 0]
         prev = np.concatenate([np.full((v.shape[0], 1), float(v0)), v[:, :-1]], axis=1)
         tr = model.transitions(prev, v, fut[:, :, 2], self.optimizer.config.ds)
-        return np.where(tr.feasible, tr.fuel_l, np.nan)
+        out = np.stack([100.0 * tr.torque_nm / model.reference_torque_nm, tr.rpm,
+                        tr.fuel_l], axis=-1)
+        return np.where(tr.feasible[:, :, None], out, np.nan)
+
+    def physics_fuel(self, futures: np.ndarray, v0: float, mass_kg: float | None
+                     ) -> np.ndarray:
+        """(n, l_f) the seed model's fuel [L] per segment (:meth:`physics_predictions`)."""
+        return self.physics_predictions(futures, v0, mass_kg)[:, :, 2]
+
+    def blend(self, futures: np.ndarray, pred: np.ndarray, v0: float, fuel_weight: float,
+              mass_kg: float | None, feedforward: bool = False) -> np.ndarray:
+        """``pred`` (a copy) with its fuel (1 - fuel_weight) x its own + fuel_weight x the
+        seed model's, and with ``feedforward`` its torque and engine speed the seed
+        model's, each where the physics can drive the segment (the predictor's elsewhere)."""
+        phys = self.physics_predictions(futures, v0, mass_kg)
+        ok = np.isfinite(phys)
+        out = np.array(pred, dtype=np.float64)
+        w = np.array([1.0 if feedforward else 0.0] * 2 + [float(fuel_weight)])
+        return np.where(ok, (1.0 - w) * out + w * np.nan_to_num(phys), out)
 
     def blend_fuel(self, futures: np.ndarray, pred: np.ndarray, v0: float, weight: float,
                    mass_kg: float | None) -> np.ndarray:
         """``pred`` with its fuel (1 - weight) x its own + weight x :meth:`physics_fuel`
         where that is finite (a copy; torque and engine speed unchanged)."""
-        phys = self.physics_fuel(futures, v0, mass_kg)
-        out = np.array(pred, dtype=np.float64)
-        model_fuel = out[:, :, 2]
-        out[:, :, 2] = np.where(np.isfinite(phys),
-                                (1.0 - weight) * model_fuel + weight * np.nan_to_num(phys),
-                                model_fuel)
-        return out
+        return self.blend(futures, pred, v0, weight, mass_kg)
 
     def physics_costs(self, futures: np.ndarray, v0: float, v_target: float,
                        lam: float | None, mass_kg: float | None,

@@ -103,6 +103,10 @@ class PlannerConfig:
     # fuel at the mass estimate (gateway.plan.planner.PlanStepConfig.physics_weight): a
     # grey-box blend; 0 = the model alone. Needs physics_seeds
     physics_weight: float = 0.0
+    # the plan's torque and engine speed, the controller's feed-forward and its cue to
+    # coast: "model" (NPC's prediction) or "physics" (the physics seeds' spec-sheet model
+    # at the mass estimate, where it can drive the segment). Needs physics_seeds
+    feedforward: str = "model"
     # candidates per anchor bound: x^2 sampled futures (plus the physics seeds). 16, not
     # the paper's 20: chosen by the 25 ms planning budget (`npc bench plan`) at the same
     # fuel as 20 in the full Table II (README, "planning step"; docs/EVALUATION.md)
@@ -197,6 +201,11 @@ class GatewayConfig:
         if p.physics_weight > 0:
             _check(p.physics_seeds, "planner.physics_weight", "physics_seeds = true (the "
                    "spec-sheet model to blend)", p.physics_seeds)
+        _check(p.feedforward in ("model", "physics"), "planner.feedforward",
+               '"model" or "physics"', p.feedforward)
+        if p.feedforward == "physics":
+            _check(p.physics_seeds, "planner.feedforward", "physics_seeds = true (the "
+                   "spec-sheet model)", p.physics_seeds)
         _check(0 <= p.cruise_overspeed_mps <= 5, "planner.cruise_overspeed_mps", "0..5 m/s",
                p.cruise_overspeed_mps)
         _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)

@@ -464,3 +464,32 @@ def test_the_physics_weight_needs_the_seed_model_and_a_share():
                 {"planner.physics_weight": 0.5, "planner.physics_seeds": False}):
         with pytest.raises(ConfigError, match="physics_weight"):
             load_config(None, bad)
+
+
+def test_the_physics_feedforward_gives_the_plan_the_seed_models_torque():
+    st = filled_store()
+    p = Planner(_FlatFuelPredictor(), _route(), futures=FutureConfig(x=6),
+                config=PlanStepConfig(cost="time", feedforward="physics"),
+                seeds=PhysicsSeeds(MODEL))
+    step = p.step(0.0, st, 22.0, v_target=22.0)
+    plan, fut = step.plan, step.futures.futures
+    phys = p.physics_predictions(fut, 22.0, None)[plan.index]
+    ok = np.isfinite(phys[:, 0])
+    assert ok.any()
+    # torque and engine speed the physics', where it drives the segment; fuel the model's
+    np.testing.assert_allclose(plan.T[ok], phys[ok, 0])
+    np.testing.assert_allclose(plan.S[ok], phys[ok, 1])
+    assert np.all(plan.T[~ok] == np.float32(500.0))
+    np.testing.assert_allclose(plan.f, 0.02, rtol=1e-6)
+    assert np.all(step.predictions[:, :, 0] == np.float32(500.0))  # recorded: the model's
+    with pytest.raises(ValueError, match="feedforward"):
+        Planner(_FlatFuelPredictor(), _route(), config=PlanStepConfig(feedforward="x"),
+                seeds=PhysicsSeeds(MODEL))
+    with pytest.raises(ValueError, match="physics seeds"):
+        Planner(_FlatFuelPredictor(), _route(), config=PlanStepConfig(feedforward="physics"))
+    assert load_config(None, {"planner.feedforward": "physics"}).planner.feedforward == \
+        "physics"
+    for bad in ({"planner.feedforward": "truth"},
+                {"planner.feedforward": "physics", "planner.physics_seeds": False}):
+        with pytest.raises(ConfigError, match="feedforward"):
+            load_config(None, bad)
