@@ -279,9 +279,8 @@ class Planner:
                                   c.arrival_price * lam)
         seed_mass = None if self.seeds is None else float(self.seeds.model_at(mass_kg).mass_kg)
         ranked = pred
-        ff = c.feedforward == "physics"
-        if (c.physics_weight > 0.0 or ff) and self.seeds is not None:
-            ranked = self.blend(fs.futures, pred, v0, c.physics_weight, mass_kg, ff)
+        if c.physics_weight > 0.0 and self.seeds is not None:
+            ranked = self.blend(fs.futures, pred, v0, c.physics_weight, mass_kg)
         second = None
         if c.band_tiebreak == "physics" and self.seeds is not None:
             # computed by the optimizer for the band's few candidates only
@@ -290,6 +289,12 @@ class Planner:
         plan = self.optimizer.optimize(t, fs.futures, ranked, vt, s_start=s_now, v_start=v0,
                                        time_price=lam, terminal_mass_kg=seed_mass,
                                        tiebreak=second, arrival=arrival)
+        if c.feedforward == "physics" and self.seeds is not None:
+            # the pick's torque and engine speed only: the controller's feed-forward
+            k = plan.index
+            own = np.stack([plan.T, plan.S, plan.f], axis=-1)[None]
+            ff = self.blend(fs.futures[k:k + 1], own, v0, 0.0, mass_kg, True)[0]
+            plan = replace(plan, T=ff[:, 0], S=ff[:, 1])
         if seed_mass is not None:
             plan.info["mass_kg"] = seed_mass
         if lam is not None:
