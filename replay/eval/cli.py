@@ -285,6 +285,19 @@ def _register_diagnose(sub: argparse._SubParsersAction) -> None:  # type: ignore
     q.add_argument("--json", action="store_true", help="last line: JSON summary")
     q.add_argument("--no-progress", dest="progress", action="store_false")
     q.set_defaults(func=run_diagnose_command)
+    f = what.add_parser("feedforward", help="the model's torque (the controller's "
+                        "feed-forward) against the physics' on the plans NPC picks",
+                        description="Drive NPC on the demo route and compare, on every "
+                        "plan it picks, the predictor's engine torque with the physics "
+                        "seeds' spec-sheet model's (replay.eval.feedforward).")
+    f.add_argument("--distance", type=float, default=10_000.0,
+                   help="metres of the demo route (default 10000)")
+    f.add_argument("--predictor", choices=("onnx", "test-double"), default="onnx",
+                   help="onnx = the shipped model (default)")
+    f.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="KEY=VALUE", help="gateway configuration override, repeatable")
+    f.add_argument("--json", action="store_true", help="last line: JSON figures")
+    f.set_defaults(func=run_feedforward_command)
 
 
 def run_diagnose_command(args: argparse.Namespace) -> int:
@@ -316,4 +329,25 @@ def run_diagnose_command(args: argparse.Namespace) -> int:
         print(f"wrote {args.out}/states.csv, table.md, summary.json")
     if args.json:
         print(json.dumps(d.to_json()))
+    return 0
+
+
+def run_feedforward_command(args: argparse.Namespace) -> int:
+    from gateway.errors import ConfigError
+    from gateway.service.config import load_config
+    from gateway.service.run_cli import parse_override
+    from replay.eval import feedforward as ffw
+
+    if not args.distance > 0:
+        raise ConfigError(f"--distance must be > 0 m, got {args.distance}")
+    overrides = dict(parse_override(o) for o in args.overrides)
+    load_config(None, overrides)  # a bad key or value fails here, before the drive
+    try:
+        figures = ffw.run(args.distance, overrides, args.predictor)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+    print(f"npc diagnose feedforward: the demo route, {args.distance:.0f} m")
+    print(ffw.describe(figures))
+    if args.json:
+        print(json.dumps(figures.to_json()))
     return 0
