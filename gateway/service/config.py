@@ -105,8 +105,10 @@ class PlannerConfig:
     physics_weight: float = 0.0
     # the plan's torque and engine speed, the controller's feed-forward and its cue to
     # coast: "model" (NPC's prediction) or "physics" (the physics seeds' spec-sheet model
-    # at the mass estimate, where it can drive the segment). Needs physics_seeds
-    feedforward: str = "model"
+    # at the mass estimate, where it can drive the segment: the model's torque feeds a
+    # fifth of the coasting a plan means, docs/EVALUATION.md "The feed-forward"). Needs
+    # physics_seeds
+    feedforward: str = "physics"
     # candidates per anchor bound: x^2 sampled futures (plus the physics seeds). 16, not
     # the paper's 20: chosen by the 25 ms planning budget (`npc bench plan`) at the same
     # fuel as 20 in the full Table II (README, "planning step"; docs/EVALUATION.md)
