@@ -280,7 +280,7 @@ class Planner:
         seed_mass = None if self.seeds is None else float(self.seeds.model_at(mass_kg).mass_kg)
         ranked = pred
         if c.physics_weight > 0.0 and self.seeds is not None:
-            ranked = self.blend(fs.futures, pred, v0, c.physics_weight, mass_kg)
+            ranked = self.blend_fuel(fs.futures, pred, v0, c.physics_weight, mass_kg)
         second = None
         if c.band_tiebreak == "physics" and self.seeds is not None:
             # computed by the optimizer for the band's few candidates only
@@ -290,11 +290,7 @@ class Planner:
                                        time_price=lam, terminal_mass_kg=seed_mass,
                                        tiebreak=second, arrival=arrival)
         if c.feedforward == "physics" and self.seeds is not None:
-            # the pick's torque and engine speed only: the controller's feed-forward
-            k = plan.index
-            own = np.stack([plan.T, plan.S, plan.f], axis=-1)[None]
-            ff = self.blend(fs.futures[k:k + 1], own, v0, 0.0, mass_kg, True)[0]
-            plan = replace(plan, T=ff[:, 0], S=ff[:, 1])
+            plan = self.physics_feedforward(plan, fs.futures[plan.index], mass_kg)
         if seed_mass is not None:
             plan.info["mass_kg"] = seed_mass
         if lam is not None:
@@ -343,22 +339,24 @@ class Planner:
         """(n, l_f) the seed model's fuel [L] per segment (:meth:`physics_predictions`)."""
         return self.physics_predictions(futures, v0, mass_kg)[:, :, 2]
 
-    def blend(self, futures: np.ndarray, pred: np.ndarray, v0: float, fuel_weight: float,
-              mass_kg: float | None, feedforward: bool = False) -> np.ndarray:
-        """``pred`` (a copy) with its fuel (1 - fuel_weight) x its own + fuel_weight x the
-        seed model's, and with ``feedforward`` its torque and engine speed the seed
-        model's, each where the physics can drive the segment (the predictor's elsewhere)."""
-        phys = self.physics_predictions(futures, v0, mass_kg)
-        ok = np.isfinite(phys)
-        out = np.array(pred, dtype=np.float64)
-        w = np.array([1.0 if feedforward else 0.0] * 2 + [float(fuel_weight)])
-        return np.where(ok, (1.0 - w) * out + w * np.nan_to_num(phys), out)
-
     def blend_fuel(self, futures: np.ndarray, pred: np.ndarray, v0: float, weight: float,
                    mass_kg: float | None) -> np.ndarray:
-        """``pred`` with its fuel (1 - weight) x its own + weight x :meth:`physics_fuel`
-        where that is finite (a copy; torque and engine speed unchanged)."""
-        return self.blend(futures, pred, v0, weight, mass_kg)
+        """``pred`` (a copy) with its fuel (1 - weight) x its own + weight x
+        :meth:`physics_fuel` where that is finite (torque and engine speed unchanged)."""
+        phys = self.physics_fuel(futures, v0, mass_kg)
+        out = np.array(pred, dtype=np.float64)
+        own = out[:, :, 2]
+        out[:, :, 2] = np.where(np.isfinite(phys), (1.0 - weight) * own + weight * phys, own)
+        return out
+
+    def physics_feedforward(self, plan: Plan, future: np.ndarray, mass_kg: float | None
+                            ) -> Plan:
+        """``plan`` with its torque and engine speed the seed model's on ``future`` (its
+        (l_f, 3) candidate) where that model can drive the segment, its own elsewhere."""
+        phys = self.physics_predictions(future[None], plan.v_start, mass_kg)[0]
+        ok = np.isfinite(phys[:, 0])
+        return replace(plan, T=np.where(ok, phys[:, 0], plan.T),
+                       S=np.where(ok, phys[:, 1], plan.S))
 
     def physics_costs(self, futures: np.ndarray, v0: float, v_target: float,
                        lam: float | None, mass_kg: float | None,
