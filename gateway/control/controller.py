@@ -9,6 +9,13 @@ segment the vehicle is in. ``T = T_ff + kp e + ki int(e)`` with ``e = v_ref - v`
 * Coasting: where the plan's torque is at or below ``coast_threshold_pct`` and the
   vehicle is not more than ``coast_band_mps`` below the reference, the request is 0 %
   (zero indicated torque: the truck coasts on engine drag).
+* Overspeed guard: a truck's downhill speed control brakes with its retarder above its
+  cruise set speed (SPN 86, else the plan's target) + ``overspeed_mps``, and the
+  supervisor hands back when it does. Above that less ``guard_margin_mps`` (not below
+  the set speed) the request
+  is cut by ``guard_pct_per_mps`` per m/s and the integral may not grow, so following a
+  plan at its ceiling (a PI overshoot after a lag wound the integral up) never pushes
+  the truck into it; gravity alone still can, at 0 %.
 * Strategy ``TORQUE``: TSC1 torque control (mode 10). ``LIMIT``: speed/torque limit
   (mode 11) -- the torque as a limit and a speed limit of the engine speed that
   corresponds to ``v_ref + speed_limit_margin_mps``; ``AUTO``: the limit mode where it
@@ -55,6 +62,20 @@ class ControllerConfig:
     max_torque_pct: float = 100.0
     strategy: ControlStrategy = ControlStrategy.TORQUE
     speed_limit_margin_mps: float = 1.0
+    # the truck's downhill speed control brakes above its set speed + this [m/s] (5 km/h;
+    # gateway planner.cruise_overspeed_mps); None = no overspeed guard
+    overspeed_mps: float | None = 5.0 / 3.6
+    guard_margin_mps: float = 0.15  # the guard starts this far below that threshold
+    guard_pct_per_mps: float = 150.0  # torque cut per m/s above the guard's start [%]
+
+    def __post_init__(self) -> None:
+        if self.overspeed_mps is not None and not (
+                math.isfinite(self.overspeed_mps) and self.overspeed_mps >= 0
+                and self.guard_margin_mps >= 0 and self.guard_pct_per_mps >= 0):
+            raise ValueError(
+                "overspeed guard: expected overspeed_mps >= 0, guard_margin_mps >= 0 and "
+                f"guard_pct_per_mps >= 0, got {self.overspeed_mps}, "
+                f"{self.guard_margin_mps}, {self.guard_pct_per_mps}")
 
 
 def _ff_torque(plan: Plan, s: float) -> float:
@@ -78,6 +99,7 @@ class Controller:
         self.v_ref = math.nan
         self.torque_ff = math.nan
         self.coasting = False
+        self.guard_cut_pct = 0.0
 
     def position(self) -> float | None:
         return self._s
@@ -120,18 +142,23 @@ class Controller:
         err = v_ref - v
         self.v_ref, self.torque_ff = v_ref, ff
         self.coasting = ff <= c.coast_threshold_pct and err <= c.coast_band_mps
+        over = self._over_guard(state, plan, v)
+        self.guard_cut_pct = c.guard_pct_per_mps * over
         if self.coasting:
             target = 0.0
         else:
             i_new = self._integral + err * dt
             lim = c.i_limit_pct / c.ki_pct_per_m if c.ki_pct_per_m > 0 else 0.0
             i_new = min(lim, max(-lim, i_new))
-            raw = ff + c.kp_pct_per_mps * err + c.ki_pct_per_m * i_new
+            if over > 0:  # above the guard's start the integral may only unwind
+                i_new = min(i_new, self._integral)
+            raw = ff + c.kp_pct_per_mps * err + c.ki_pct_per_m * i_new - self.guard_cut_pct
             pushing_up = raw >= c.max_torque_pct and err > 0
             pushing_down = raw <= c.min_torque_pct and err < 0
             if not (pushing_up or pushing_down):  # anti-windup
                 self._integral = i_new
-            target = ff + c.kp_pct_per_mps * err + c.ki_pct_per_m * self._integral
+            target = (ff + c.kp_pct_per_mps * err + c.ki_pct_per_m * self._integral
+                      - self.guard_cut_pct)
         target = min(c.max_torque_pct, max(c.min_torque_pct, target))
         if engaged is False:
             self._integral = 0.0
@@ -146,6 +173,16 @@ class Controller:
         torque = min(c.max_torque_pct, max(c.min_torque_pct, torque))
         self._last_torque = torque
         return self._command(state, torque, v, v_ref)
+
+    def _over_guard(self, state: VehicleState, plan: Plan, v: float) -> float:
+        """How far [m/s] the speed is above the guard's start (0 below it or unguarded)."""
+        c = self.config
+        if c.overspeed_mps is None:
+            return 0.0
+        v_set = state.cruise_set_speed_mps.value
+        if v_set is None or not math.isfinite(v_set) or v_set <= 0:
+            v_set = plan.v_target
+        return max(0.0, v - v_set - max(0.0, c.overspeed_mps - c.guard_margin_mps))
 
     def _command(self, state: VehicleState, torque: float, v: float, v_ref: float
                  ) -> Tsc1Command:

@@ -93,7 +93,9 @@ class PlannerConfig:
     # rides above the set speed on descents; gateway.plan.arrival, in the seed model's
     # physics). "cruise" needs cost "time", the physics seeds and schedule_tau_s > 0
     arrival: str = "target"
-    # the truck's downhill speed control brakes above its set speed + this [m/s] (5 km/h)
+    # the truck's downhill speed control brakes above its set speed + this [m/s] (5 km/h):
+    # the "cruise" schedule's physics, and the controller's overspeed guard, which cuts
+    # the request from 0.15 m/s below it (gateway.control.controller)
     cruise_overspeed_mps: float = 5.0 / 3.6
     # the schedule at the look-ahead's end on every candidate's own time: each second a
     # candidate would leave the trip behind its schedule there costs this x the price of

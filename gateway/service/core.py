@@ -344,7 +344,8 @@ class GatewayCore:
                             else planner_from_config(config, predictor, self.tracker))
         self.controller = Controller(ControllerConfig(
             min_torque_pct=config.limits.min_torque_pct,
-            max_torque_pct=config.limits.max_torque_pct))
+            max_torque_pct=config.limits.max_torque_pct,
+            overspeed_mps=config.planner.cruise_overspeed_mps))
         self._outputs: list[Output] = []
         self._tx: list[TxFrame] = []
         self._user_on_event = on_event

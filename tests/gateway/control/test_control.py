@@ -146,3 +146,59 @@ def test_no_windup_while_not_engaged():
     for k in range(500):
         wound.step(k * 0.01, state(k * 0.01, 18.0, torque=5.0), p, s=0.0)
     assert wound._integral > ctl._integral  # without the flag the integrator winds up
+
+
+def _climb_at_ceiling(ff: float, overspeed: float | None, set_speed: float | None
+                      ) -> tuple[float, float, Controller]:
+    """A 1 % climb at 40 t, a plan at the ceiling (target 22 + 1.3 m/s) whose feed-forward
+    is ``ff`` (about 65 % holds it): (highest speed, final speed, controller)."""
+    truck = Truck(v=21.0, m=40000.0, grade=0.01)
+    ctl = Controller(ControllerConfig(overspeed_mps=overspeed))
+    p = plan(v=23.3, T=ff)
+    t, v_max = 0.0, 0.0
+    for _ in range(12000):  # 120 s
+        st = state(t, truck.v)
+        st.cruise_set_speed_mps = Value(set_speed, t)
+        cmd = ctl.step(t, st, p, s=truck.s)
+        truck.step(cmd.torque_pct, 0.01)
+        t += 0.01
+        v_max = max(v_max, truck.v)
+    return v_max, truck.v, ctl
+
+
+@pytest.mark.parametrize("ff", [45.0, 60.0])
+@pytest.mark.parametrize("set_speed", [22.0, None])  # None: no SPN 86, the plan's target
+def test_overspeed_guard_keeps_the_truck_below_its_retarder_threshold(ff, set_speed):
+    threshold = 22.0 + 5.0 / 3.6  # the truck's downhill control brakes above this
+    v_max_free, _, _ = _climb_at_ceiling(ff, None, set_speed)
+    assert v_max_free > threshold  # without the guard the PI overshoot runs into it
+    v_max, v_end, ctl = _climb_at_ceiling(ff, 5.0 / 3.6, set_speed)
+    assert v_max < threshold - 0.02
+    assert v_end == pytest.approx(23.3, abs=0.1)  # and the plan is still followed
+    assert ctl.guard_cut_pct > 0.0
+
+
+def test_overspeed_guard_leaves_plans_below_it_alone():
+    runs = []
+    for overspeed in (None, 5.0 / 3.6):
+        truck = Truck(v=21.8)
+        ctl = Controller(ControllerConfig(overspeed_mps=overspeed))
+        p = plan(v=22.4, T=30.0)
+        out = []
+        for k in range(6000):
+            t = k * 0.01
+            st = state(t, truck.v)
+            st.cruise_set_speed_mps = Value(22.0, t)
+            out.append(ctl.step(t, st, p, s=truck.s).torque_pct)
+            truck.step(out[-1], 0.01)
+        runs.append(out)
+    assert runs[0] == runs[1]
+
+
+def test_overspeed_guard_config_is_checked():
+    for bad in ({"overspeed_mps": -0.1}, {"overspeed_mps": float("nan")},
+                {"guard_margin_mps": -1.0}, {"guard_pct_per_mps": -5.0}):
+        with pytest.raises(ValueError, match="overspeed guard"):
+            ControllerConfig(**bad)
+    ControllerConfig(overspeed_mps=0.0)  # the guard from the set speed on
+    ControllerConfig(overspeed_mps=None, guard_pct_per_mps=-5.0)  # no guard: not checked

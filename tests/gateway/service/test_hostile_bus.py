@@ -67,12 +67,11 @@ def test_address_lost_in_the_closed_loop(params, road):
     assert new is not None and new != OWN and new >= 0x80
     assert min(t for t, _ in after) >= t_claim + 0.25 - 1e-9  # J1939-81 wait
     assert slots.engaged_after(t_claim + 5.0) > 1000  # re-engaged, and stays engaged
-    # no foreign_controller cycling, no second loss of the address; the truck's own
-    # actuators may still take control back (its retarder, when the plan's ceiling of
-    # target + 1.3 m/s meets its downhill control at + 1.39), which is not the contest's
+    # no foreign_controller cycling, no second loss of the address, and no hand-back to
+    # the truck's retarder either (the controller's overspeed guard keeps the plan's
+    # ceiling of target + 1.3 m/s off its downhill control at + 1.39)
     late = [e for e in core.supervisor.events if e.t > t_claim + 3.0
-            and e.reason.value not in ("conditions_clear", "released", "controller_release",
-                                       "retarder_active")]
+            and e.reason.value not in ("conditions_clear", "released", "controller_release")]
     assert late == [], late
     rec = core.last_address_change
     assert rec is not None and rec["from"] == OWN and rec["to"] == new
