@@ -412,6 +412,11 @@ class MethodSummary:
     runs: int = 0
     failed_runs: int = 0
     engaged_share: float | None = None
+    # the supervisor's hand-backs (disengagements but the controller's own releases)
+    # summed over the runs of the averaged roads, and of those runs the ones that handed
+    # back to the truck's retarder at least once; None for methods without a gateway
+    handbacks: int | None = None
+    retarder_runs: int | None = None
     missing: str | None = None
     per_road: dict[str, dict[str, Any]] = field(default_factory=dict)
     # roads read off the reading speed ({road: speed}) and roads left out of the averages
@@ -477,7 +482,8 @@ def aggregate(rows: Iterable[dict[str, Any]], methods: Sequence[str] = METHODS,
                                 "speed_diff": float(np.mean(diff)),
                                 "speed_bias": float(np.mean(bias)), "runs": len(rs),
                                 "engaged": float(np.mean([float(r.get("engaged_share") or 0.0)
-                                                          for r in rs]))}
+                                                          for r in rs])),
+                                **_handbacks(rs)}
             s.runs += len(rs)
         s.unread_roads = sorted(r for r in s.per_road if reading.get(r, v_read) is None)
         s.read_off = {r: float(at) for r in s.per_road
@@ -505,6 +511,9 @@ def aggregate(rows: Iterable[dict[str, Any]], methods: Sequence[str] = METHODS,
         s.speed_bias = float(np.mean([p["speed_bias"] for p in pr]))
         s.cost = s.fuel_l_per_100km + W_SPEED * s.speed_diff
         s.engaged_share = float(np.mean([p["engaged"] for p in pr]))
+        if m != "cc" and all(p["handbacks"] is not None for p in pr):  # CC: no gateway
+            s.handbacks = sum(p["handbacks"] for p in pr)
+            s.retarder_runs = sum(p["retarder_runs"] for p in pr)
 
     def fuel(m: str) -> float | None:
         return out[m].fuel_l_per_100km if m in out else None
@@ -559,6 +568,16 @@ LABELS = {"pcc": "PCC", "pcc_rule": "Rule-based PCC (VECTO-style)", "cc": "CC",
 PSEUDO_METHODS = ("oracle_dp",)  # derived figures: they never narrow the common roads
 
 
+def _handbacks(rs: Sequence[dict[str, Any]]) -> dict[str, int | None]:
+    """Hand-backs summed over runs, and runs with a retarder hand-back (None where a run
+    did not record them: a method without a gateway, or runs from before the column)."""
+    if any(str(r.get("disengagements", "")).strip() == "" for r in rs):
+        return {"handbacks": None, "retarder_runs": None}
+    return {"handbacks": sum(int(float(r["disengagements"])) for r in rs),
+            "retarder_runs": sum("retarder_active" in str(r.get("disengage_reasons") or "")
+                                 for r in rs)}
+
+
 def oracle_dp_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     """The oracle's own prediction per run (the DP optimum in the true model, before the
     closed loop's controller, AMT and supervisor have their say) as pseudo-runs."""
@@ -583,17 +602,19 @@ def markdown_table(summary: dict[str, MethodSummary], title: str = "") -> str:
     if title:
         lines += [f"### {title}", ""]
     lines += ["| Method | Fuel [L/100km] | Speed diff. [m/s] | Cost | Saving vs PCC [%] | "
-              "Saving vs CC [%] | Gap to oracle [%] | Engaged | Roads | Runs |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+              "Saving vs CC [%] | Gap to oracle [%] | Engaged | Hand-backs (retarder runs) | "
+              "Roads | Runs |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for m, s in summary.items():
         if s.missing is not None:
-            lines.append(f"| {LABELS.get(m, m)} | missing: {s.missing} | | | | | | | | |")
+            lines.append(f"| {LABELS.get(m, m)} | missing: {s.missing} | | | | | | | | | |")
             continue
+        back = "-" if s.handbacks is None else f"{s.handbacks} ({s.retarder_runs})"
         lines.append(
             f"| {LABELS.get(m, m)} | {_n(s.fuel_l_per_100km)} | {_n(s.speed_diff)} | "
             f"{_n(s.cost)} | {_n(s.saving_vs_pcc_pct)} | {_n(s.saving_vs_cc_pct)} | "
-            f"{_n(s.gap_to_oracle_pct)} | {_n(s.engaged_share, '{:.0%}')} | {s.roads} | "
-            f"{s.runs}{f' ({s.failed_runs} failed)' if s.failed_runs else ''} |")
+            f"{_n(s.gap_to_oracle_pct)} | {_n(s.engaged_share, '{:.0%}')} | {back} | "
+            f"{s.roads} | {s.runs}{f' ({s.failed_runs} failed)' if s.failed_runs else ''} |")
     lines += reading_notes(summary)
     return "\n".join(lines) + "\n"
 
@@ -632,6 +653,7 @@ def json_methods(summary: dict[str, MethodSummary]) -> dict[str, Any]:
                       "saving_vs_cc_pct": s.saving_vs_cc_pct,
                       "gap_to_oracle_pct": s.gap_to_oracle_pct, "roads": s.roads,
                       "runs": s.runs, "failed_runs": s.failed_runs,
+                      "handbacks": s.handbacks, "retarder_runs": s.retarder_runs,
                       "read_off": s.read_off, "unread_roads": s.unread_roads,
                       "same_set_saving_vs_cc_pct": s.same_set_saving_vs_cc_pct,
                       "same_set_speed_vs_cc_mps": s.same_set_speed_vs_cc_mps,

@@ -433,3 +433,27 @@ def test_from_runs_rereads_a_table_and_a_rerun_method_replaces_its_runs(tmp_path
     assert (out / "sources.txt").read_text() == f"pcc: {c}\ncc: {a}\n"
     assert main(["eval", "--from-runs", str(tmp_path / "nothing"), "--out", str(out)]) != 0
     assert "no runs.csv" in capsys.readouterr().err
+
+
+def test_hand_backs_are_summed_over_the_averaged_roads() -> None:
+    rows = []
+    for m in ("pcc", "cc", "npc_nvformer"):
+        for road, fuel in (("r1", 30.0), ("r2", 40.0), ("r3", 50.0)):
+            rs = _rows(m, road, lambda v, f=fuel: f)
+            for k, r in enumerate(rs):
+                r["disengagements"] = 0 if m == "cc" else k  # 0 + 1 + 2 per road
+                r["disengage_reasons"] = "retarder_active;speed_window" if k == 2 else \
+                    ("speed_window" if k == 1 else "")
+            rows += rs
+    rows = [r for r in rows if not (r["method"] == "pcc" and r["road"] == "r3")]
+    s = ev.aggregate(rows, ("pcc", "cc", "npc_nvformer"))
+    n = s["npc_nvformer"]
+    assert n.roads == 2 and n.handbacks == 6 and n.retarder_runs == 2  # r3 not averaged
+    assert n.per_road["r3"]["handbacks"] == 3
+    assert s["cc"].handbacks is None  # no gateway, nothing to hand back
+    table = ev.markdown_table(s)
+    assert "| Hand-backs (retarder runs) |" in table and "| 6 (2) | 2 | 6 |" in table
+    assert ev.json_methods(s)["npc_nvformer"]["handbacks"] == 6
+    # runs from before the column: unknown, not zero
+    old = [{k: v for k, v in r.items() if k != "disengagements"} for r in rows]
+    assert ev.aggregate(old, ("pcc", "npc_nvformer"))["npc_nvformer"].handbacks is None
