@@ -12,10 +12,9 @@ segment the vehicle is in. ``T = T_ff + kp e + ki int(e)`` with ``e = v_ref - v`
 * Overspeed guard: a truck's downhill speed control brakes with its retarder above its
   cruise set speed (SPN 86, else the plan's target) + ``overspeed_mps``, and the
   supervisor hands back when it does. Above that less ``guard_margin_mps`` (not below
-  the set speed) the request
-  is cut by ``guard_pct_per_mps`` per m/s and the integral may not grow, so following a
-  plan at its ceiling (a PI overshoot after a lag wound the integral up) never pushes
-  the truck into it; gravity alone still can, at 0 %.
+  the set speed) the request is cut by ``guard_pct_per_mps`` per m/s and the integral
+  may not grow, so following a plan at its ceiling (a PI overshoot after a lag wound the
+  integral up) never pushes the truck into it; gravity alone still can, at 0 %.
 * Strategy ``TORQUE``: TSC1 torque control (mode 10). ``LIMIT``: speed/torque limit
   (mode 11) -- the torque as a limit and a speed limit of the engine speed that
   corresponds to ``v_ref + speed_limit_margin_mps``; ``AUTO``: the limit mode where it
