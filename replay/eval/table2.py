@@ -414,7 +414,8 @@ class MethodSummary:
     engaged_share: float | None = None
     # the supervisor's hand-backs (disengagements but the controller's own releases)
     # summed over the runs of the averaged roads, and of those runs the ones that handed
-    # back to the truck's retarder at least once; None for methods without a gateway
+    # back to the truck's retarder at least once; None where runs made no plan (no
+    # gateway drove: CC) or did not record them
     handbacks: int | None = None
     retarder_runs: int | None = None
     missing: str | None = None
@@ -511,7 +512,7 @@ def aggregate(rows: Iterable[dict[str, Any]], methods: Sequence[str] = METHODS,
         s.speed_bias = float(np.mean([p["speed_bias"] for p in pr]))
         s.cost = s.fuel_l_per_100km + W_SPEED * s.speed_diff
         s.engaged_share = float(np.mean([p["engaged"] for p in pr]))
-        if m != "cc" and all(p["handbacks"] is not None for p in pr):  # CC: no gateway
+        if all(p["handbacks"] is not None for p in pr):
             s.handbacks = sum(p["handbacks"] for p in pr)
             s.retarder_runs = sum(p["retarder_runs"] for p in pr)
 
@@ -570,8 +571,10 @@ PSEUDO_METHODS = ("oracle_dp",)  # derived figures: they never narrow the common
 
 def _handbacks(rs: Sequence[dict[str, Any]]) -> dict[str, int | None]:
     """Hand-backs summed over runs, and runs with a retarder hand-back (None where a run
-    did not record them: a method without a gateway, or runs from before the column)."""
-    if any(str(r.get("disengagements", "")).strip() == "" for r in rs):
+    made no plan, so nothing drove that could hand back: CC; or did not record them:
+    runs from before the column)."""
+    if any(str(r.get("disengagements", "")).strip() == ""
+           or not float(r.get("plans") or 0) for r in rs):
         return {"handbacks": None, "retarder_runs": None}
     return {"handbacks": sum(int(float(r["disengagements"])) for r in rs),
             "retarder_runs": sum("retarder_active" in str(r.get("disengage_reasons") or "")

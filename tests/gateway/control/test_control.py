@@ -179,19 +179,23 @@ def test_overspeed_guard_keeps_the_truck_below_its_retarder_threshold(ff, set_sp
 
 
 def test_overspeed_guard_leaves_plans_below_it_alone():
-    runs = []
+    guard_start = 22.0 + 5.0 / 3.6 - ControllerConfig().guard_margin_mps
+    runs, top = [], []
     for overspeed in (None, 5.0 / 3.6):
-        truck = Truck(v=21.8)
+        truck = Truck(v=22.9)
         ctl = Controller(ControllerConfig(overspeed_mps=overspeed))
-        p = plan(v=22.4, T=30.0)
-        out = []
+        p = plan(v=23.1, T=30.0)  # 0.14 m/s below where the guard starts
+        out, v_max = [], 0.0
         for k in range(6000):
             t = k * 0.01
             st = state(t, truck.v)
             st.cruise_set_speed_mps = Value(22.0, t)
             out.append(ctl.step(t, st, p, s=truck.s).torque_pct)
             truck.step(out[-1], 0.01)
+            v_max = max(v_max, truck.v)
         runs.append(out)
+        top.append(v_max)
+    assert guard_start - 0.1 < top[0] < guard_start  # close to it, never above
     assert runs[0] == runs[1]
 
 

@@ -442,6 +442,7 @@ def test_hand_backs_are_summed_over_the_averaged_roads() -> None:
             rs = _rows(m, road, lambda v, f=fuel: f)
             for k, r in enumerate(rs):
                 r["disengagements"] = 0 if m == "cc" else k  # 0 + 1 + 2 per road
+                r["plans"] = 0 if m == "cc" else 60  # CC: no gateway planned
                 r["disengage_reasons"] = "retarder_active;speed_window" if k == 2 else \
                     ("speed_window" if k == 1 else "")
             rows += rs
