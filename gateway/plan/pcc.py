@@ -136,6 +136,10 @@ class PccVehicleModel:
     fuel_density_kg_m3: float = 836.0
     engine: GenericEngine = field(default_factory=GenericEngine)
     shift: ShiftRule = field(default_factory=ShiftRule)
+    # a force the engine loses only while it pulls [N at the wheels] (0 on the spec
+    # sheet): driveline and auxiliary losses a trip's road-load fit finds beyond the
+    # spec's (gateway.plan.roadload)
+    fired_loss_n: float = 0.0
 
     def __post_init__(self) -> None:
         if not (5_000.0 <= self.mass_kg <= 80_000.0):
@@ -150,6 +154,18 @@ class PccVehicleModel:
     def with_mass(self, mass_kg: float) -> PccVehicleModel:
         return replace(self, mass_kg=float(mass_kg))
 
+    def with_road_load(self, mass_kg: float, c_rr: float, fired_loss_n: float = 0.0
+                       ) -> PccVehicleModel:
+        """This model with a fitted mass, rolling resistance and pulling loss
+        (gateway.plan.roadload)."""
+        return replace(self, mass_kg=float(mass_kg), c_rr=float(c_rr),
+                       fired_loss_n=float(fired_loss_n))
+
+    @property
+    def cache_key(self) -> tuple[float, float, float]:
+        """What caches of this model's results key on besides its identity."""
+        return float(self.mass_kg), float(self.c_rr), float(self.fired_loss_n)
+
     def fuel_per_joule_l(self, g_per_kwh: float) -> float:
         """Fuel [L] per joule at the wheels when the engine makes it at ``g_per_kwh``."""
         g_per_j = g_per_kwh / 3.6e6 / self.driveline_efficiency
@@ -163,9 +179,11 @@ class PccVehicleModel:
         p_aux = self.aux_power_kw * 1000.0
         r = self.wheel_radius_m
 
+        loss_in = self.fired_loss_n * r / ratios
+
         def engine_torque(t_wheel: np.ndarray, rpm: np.ndarray) -> np.ndarray:
             t_in = t_wheel / ratios
-            t_in = np.where(t_in > 0.0, t_in / eta, t_in * eta)
+            t_in = np.where(t_in > 0.0, (t_in + loss_in) / eta, t_in * eta)
             return t_in + p_aux / (np.maximum(rpm, 1.0) / RPM_PER_RAD_S)
 
         return geared_transitions(
@@ -237,22 +255,39 @@ class PccConfig:
 class MassModels:
     """A physics model at the mass the truck reports: ``get(mass_kg)`` is the base model
     with that mass (rounded to 100 kg, so that an estimate wandering by a few kilograms
-    does not rebuild it; the last one kept), the base model when no mass is given."""
+    does not rebuild it; the last one kept), the base model when no mass is given.
+    ``get(mass_kg, c_rr)`` is the model with a fitted road load (gateway.plan.roadload:
+    the mass and rolling resistance as given, already stepped by the tracker)."""
 
     def __init__(self, base: Any) -> None:
         self.base = base
-        self._last: tuple[float, Any] | None = None
+        self._last: tuple[tuple[float, ...], Any] | None = None
 
-    def get(self, mass_kg: float | None) -> Any:
+    def get(self, mass_kg: float | None, c_rr: float | None = None,
+            fired_loss_n: float = 0.0) -> Any:
+        if c_rr is not None and hasattr(self.base, "with_road_load"):
+            key = (float(mass_kg if mass_kg is not None else self.base.mass_kg), float(c_rr),
+                   float(fired_loss_n))
+            if self._last is None or self._last[0] != key:
+                self._last = (key, self.base.with_road_load(*key))
+            return self._last[1]
         if mass_kg is None or not math.isfinite(mass_kg) or not hasattr(self.base,
                                                                         "with_mass"):
             return self.base
         m = round(float(mass_kg) / 100.0) * 100.0
         if abs(m - float(self.base.mass_kg)) < 1.0:
             return self.base
-        if self._last is None or self._last[0] != m:
-            self._last = (m, self.base.with_mass(m))
+        if self._last is None or self._last[0] != (m,):
+            self._last = ((m,), self.base.with_mass(m))
         return self._last[1]
+
+
+def model_key(model: Any) -> tuple[float, ...]:
+    """What a cache of a model's results must key on besides its identity: its
+    ``cache_key`` where it has one (a fitted road load changes more than the mass), else
+    its mass."""
+    key = getattr(model, "cache_key", None)
+    return tuple(key) if key is not None else (float(model.mass_kg),)
 
 
 def _segment_slopes(la: LookAhead) -> np.ndarray:
@@ -403,10 +438,10 @@ class TimePrices:
 
     def __init__(self, ds: float = DS) -> None:
         self.ds = ds
-        self._prices: dict[tuple[float, float], float] = {}
+        self._prices: dict[tuple[float, ...], float] = {}
 
     def get(self, model: DrivelineModel, v_target: float) -> float:
-        key = (round(float(v_target), 3), float(model.mass_kg))
+        key = (round(float(v_target), 3), *model_key(model))
         if key not in self._prices:
             self._prices[key] = flat_time_price(model, v_target, self.ds)
         return self._prices[key]

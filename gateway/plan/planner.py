@@ -21,6 +21,7 @@ from gateway.plan.futures import FutureConfig, FutureSampler, FutureSet
 from gateway.plan.optimize import Arrival, Optimizer, OptimizerConfig
 from gateway.plan.predictor import Predictor
 from gateway.plan.road import LookAhead, RouteState, RouteTracker
+from gateway.plan.roadload import RoadLoadSpec, RoadLoadTracker
 from gateway.plan.sampling import PastSampler, SamplerConfig, latest_window
 from gateway.plan.seeds import PhysicsSeeds
 from gateway.plan.store import History, PrimitiveStore
@@ -77,6 +78,10 @@ class PlanStepConfig:
     # coast at 0 %): "model" (the predictor's) or "physics" (the seed model's, where it
     # can drive the segment; the predictor's elsewhere); needs the seeds
     feedforward: str = "model"
+    # fit the truck's mass, road load and pulling loss from this trip's past (gateway.
+    # plan.roadload) and give them to the seed model (its seeds, feed-forward, tie-break
+    # and price of time) instead of the spec sheet's at the bus's mass; needs the seeds
+    road_load: bool = False
 
 
 def flat_pair(v_target: float, dv: float, l_f: int = L_F) -> np.ndarray:
@@ -185,6 +190,11 @@ class Planner:
                              f"{c.feedforward!r}")
         if c.feedforward == "physics" and self.seeds is None:
             raise ValueError("feedforward 'physics' needs the physics seeds' model")
+        self.road_load: RoadLoadTracker | None = None
+        if c.road_load:
+            if self.seeds is None:
+                raise ValueError("road_load needs the physics seeds' model")
+            self.road_load = RoadLoadTracker(RoadLoadSpec.of(self.seeds.model))
         arrival = None
         if c.arrival == "cruise":
             if self.seeds is None:
@@ -241,6 +251,14 @@ class Planner:
                                 f"s = {la.s_route:.0f} m)")
         fs = self.future_sampler.sample(v0, vt, la)
         c = self.config
+        hist = None
+        if self.road_load is not None and self.seeds is not None:
+            # this step plans with the fit of the history before it (the first step with
+            # its own); the fit of its own history is for the next step, so that a moved
+            # model is what :meth:`prepare` solves off the critical path
+            hist = store.arrays() if isinstance(store, PrimitiveStore) else store
+            if self.road_load.fits == 0:
+                self.seeds.road_load = self.road_load.update(hist, mass_kg)
         n_sampled = fs.futures.shape[0]
         if self.seeds is not None:
             try:
@@ -293,12 +311,17 @@ class Planner:
             plan = self.physics_feedforward(plan, fs.futures[plan.index], mass_kg)
         if seed_mass is not None:
             plan.info["mass_kg"] = seed_mass
+        if self.seeds is not None and self.seeds.road_load is not None:
+            plan.info["c_rr"] = self.seeds.road_load.c_rr
+            plan.info["fired_loss_n"] = self.seeds.road_load.fired_loss_n
         if lam is not None:
             plan.info["time_price"] = lam
             if c.schedule_tau_s > 0.0 or arrival is not None:
                 plan.info["late_s"] = self.schedule.late_s
             if arrival is not None:
                 plan.info["arrival_budget_s"] = arrival.budget_s
+        if hist is not None and self.road_load is not None and self.seeds is not None:
+            self.seeds.road_load = self.road_load.update(hist, mass_kg)
         plan.info.update({"n_sampled": n_sampled, "seed": int(plan.index >= n_sampled),
                           "tier": int(samples.tier), "anchors": int(fs.anchors.shape[0]),
                           "route_state": la.state.value, "s_route": float(la.s_route)})

@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 
 from gateway.plan.dp import DpSolution, DrivelineModel, StageCache, rollout, solve_dp
-from gateway.plan.pcc import MassModels, PccConfig, TimePrices, member_problem
+from gateway.plan.pcc import MassModels, PccConfig, TimePrices, member_problem, model_key
+from gateway.plan.roadload import RoadLoadFit
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,11 +97,20 @@ class PhysicsSeeds:
         self.prices = TimePrices(self.dp.ds)
         self.cache = StageCache() if self.config.cache_stages else None
         self._solved: OrderedDict[tuple[Any, ...], DpSolution] = OrderedDict()
+        # the trip's fitted road load (gateway.plan.roadload, set by the planner each
+        # step); None: the spec sheet at the reported mass
+        self.road_load: RoadLoadFit | None = None
         self.solved = 0  # backward passes run
         self.reused = 0  # look-aheads whose solution was already there (prepared)
 
     def model_at(self, mass_kg: float | None = None) -> DrivelineModel:
-        """The seed model with the truck's reported mass (the configured one if None)."""
+        """The seed model with the truck's reported mass (the configured one if None), or
+        with the road load fitted from the trip (:attr:`road_load`, when set: its mass,
+        rolling resistance and pulling loss instead)."""
+        rl = self.road_load
+        if rl is not None:
+            return self.models.get(  # type: ignore[no-any-return]
+                rl.mass_kg, rl.c_rr, rl.fired_loss_n)
         return self.models.get(mass_kg)  # type: ignore[no-any-return]
 
     def price(self, v_target: float, mass_kg: float | None = None) -> float:
@@ -120,7 +130,7 @@ class PhysicsSeeds:
             prices = tuple(f * lam for f in c.time_price_factors)
         _, _, pb = member_problem(model, self.dp, theta, float(v0), float(v_target), prices,
                                   anchored=self.cache is not None)
-        key: tuple[Any, ...] = (id(model), float(model.mass_kg), float(v_target),
+        key: tuple[Any, ...] = (id(model), *model_key(model), float(v_target),
                                 pb.v_grid.tobytes(), pb.theta.tobytes(), pb.lam.tobytes())
         sol = self._solved.get(key)
         if sol is not None:

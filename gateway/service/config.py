@@ -111,6 +111,13 @@ class PlannerConfig:
     # fifth of the coasting a plan means, docs/EVALUATION.md "The feed-forward"). Needs
     # physics_seeds
     feedforward: str = "physics"
+    # the physics seeds' model takes the truck's mass and rolling resistance fitted from
+    # this trip's own past (gateway.plan.roadload: the engine's work per 50 m against
+    # what the speed and slope took) instead of the spec sheet's at the mass estimate;
+    # its seeds, feed-forward, tie-break and price of time follow. Needs physics_seeds.
+    # Off: at K=1 it saved no fuel and its seeds were worse in the truth
+    # (docs/EVALUATION.md, "The trip's road load")
+    road_load: bool = False
     # candidates per anchor bound: x^2 sampled futures (plus the physics seeds). 16, not
     # the paper's 20: chosen by the 25 ms planning budget (`npc bench plan`) at the same
     # fuel as 20 in the full Table II (README, "planning step"; docs/EVALUATION.md)
@@ -210,6 +217,9 @@ class GatewayConfig:
         if p.feedforward == "physics":
             _check(p.physics_seeds, "planner.feedforward", "physics_seeds = true (the "
                    "spec-sheet model)", p.physics_seeds)
+        if p.road_load:
+            _check(p.physics_seeds, "planner.road_load", "physics_seeds = true (the "
+                   "spec-sheet model to fit)", p.physics_seeds)
         _check(0 <= p.cruise_overspeed_mps <= 5, "planner.cruise_overspeed_mps", "0..5 m/s",
                p.cruise_overspeed_mps)
         _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)

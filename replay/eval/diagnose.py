@@ -110,6 +110,9 @@ class _State:
     n_sampled: int  # candidates before the physics seeds (all of them without seeds)
     realised_v: float = math.nan  # speed at the end of the next 50 m
     realised_f: float = math.nan  # fuel over the next 50 m [L]
+    # the seed model's road load the drive's step planned with (planner.road_load), so
+    # that the instrument's tie-break is that step's; None: the spec's
+    road_load: Any = None
 
 
 class _Recorder:
@@ -165,11 +168,23 @@ class _CapturingPlanner:
             fut = np.array(step.futures.futures)
             kept = _State(s, float(step.plan.v_start), float(step.plan.v_target), samples,
                           latest, fut, int(step.plan.index),
-                          int(step.plan.info.get("n_sampled", fut.shape[0])))
+                          int(step.plan.info.get("n_sampled", fut.shape[0])),
+                          road_load=_road_load_of(step.plan.info))
             self.states.append(kept)
         self._prev = (s, kept)
         self.calls += 1
         return step.plan
+
+
+def _road_load_of(info: dict[str, Any]) -> Any:
+    """The road load a plan was made with (its info), None when the spec sheet's."""
+    if "c_rr" not in info:
+        return None
+    from gateway.plan.roadload import RoadLoadFit
+
+    return RoadLoadFit(mass_kg=float(info["mass_kg"]), c_rr=float(info["c_rr"]),
+                       fired_loss_n=float(info.get("fired_loss_n", 0.0)), offset_n=0.0,
+                       points=0, coast_points=0, rms_n=0.0)
 
 
 # --- per-state figures -----------------------------------------------------------------------
@@ -442,8 +457,14 @@ def run_road(spec: DiagnoseSpec) -> list[dict[str, Any]]:
         truth_seeds = PhysicsSeeds(cost.truth.model, planner.seeds.config)
     rows = []
     for st in states:
+        # the price of time is the instrument's currency: the spec sheet's at the bus's
+        # mass for every configuration, so that figures compare across them
+        if planner.seeds is not None:
+            planner.seeds.road_load = None
         lam = planner.price_of_time(st.v_target) \
             if p.cost == "time" and planner.seeds is not None else 0.0
+        if planner.seeds is not None:  # the tie-break the drive's step made
+            planner.seeds.road_load = st.road_load
         row = _state_figures(st, cost, opt, predictors, dp_config, bound, lam, planner,
                              truth_seeds)
         row["time_price"] = lam

@@ -149,3 +149,11 @@ def test_the_bound_model_lets_through_the_small_fired_torques_candidates_ask_for
     ok_rule = planner_rule.transitions(np.repeat(v, n), np.repeat(v, n), th, DS).feasible
     ok_bound = bound.transitions(np.repeat(v, n), np.repeat(v, n), th, DS).feasible
     assert not ok_rule.any() and ok_bound.all()
+
+
+def test_a_state_keeps_the_road_load_its_step_planned_with():
+    """With ``planner.road_load`` the instrument's tie-break uses the seed model the
+    drive's step used (its plan's info), else the spec sheet's."""
+    assert dg._road_load_of({"mass_kg": 40_000.0}) is None
+    rl = dg._road_load_of({"mass_kg": 31_000.0, "c_rr": 0.0071, "fired_loss_n": 120.0})
+    assert (rl.mass_kg, rl.c_rr, rl.fired_loss_n) == (31_000.0, 0.0071, 120.0)
