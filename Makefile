@@ -21,7 +21,8 @@ lint: venv-full
 
 test: venv-full
 	$(BIN)/ruff check gateway models replay tests
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not hil"
+	$(BIN)/python -m pytest -q -m hil
 
 demo: venv-runtime
 	$(BIN)/npc demo --out out/demo

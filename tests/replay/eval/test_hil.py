@@ -34,7 +34,8 @@ from replay.eval.closed_loop import write_route_csv_rows
 from replay.truck.scenarios import demo_route
 from tests.hil_procs import Proc, bus_args, npc, open_udp, predictor_args, recording_gateway, truck
 
-pytestmark = pytest.mark.timeout(240)
+# wall-clock timed processes: make test runs these after the rest, one at a time
+pytestmark = [pytest.mark.timeout(240), pytest.mark.hil]
 
 CAB, FOREIGN = 0x31, 0x2A
 EEC1_ID = build_id(3, pgns.EEC1, 0x00)

@@ -20,7 +20,8 @@ from replay.eval.closed_loop import write_route_csv_rows
 from replay.truck.scenarios import demo_route
 from tests.hil_procs import Proc, bus_args, npc, predictor_args, truck
 
-pytestmark = pytest.mark.timeout(240)
+# wall-clock timed processes: make test runs these after the rest, one at a time
+pytestmark = [pytest.mark.timeout(240), pytest.mark.hil]
 
 URL = re.compile(r"ws://127\.0\.0\.1:(\d+)")
 

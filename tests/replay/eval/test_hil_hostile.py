@@ -35,7 +35,8 @@ from tests.hil_procs import bus_args as _bus_args
 from tests.hil_procs import open_udp as _open
 from tests.hil_procs import recording_gateway, truck
 
-pytestmark = pytest.mark.timeout(240)
+# wall-clock timed processes: make test runs these after the rest, one at a time
+pytestmark = [pytest.mark.timeout(240), pytest.mark.hil]
 
 OWN = 0x27
 PEER = Name(identity_number=7, manufacturer_code=0x100, function=0x1C, industry_group=1)
