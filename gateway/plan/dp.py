@@ -63,6 +63,13 @@ class DrivelineModel(Protocol):
     def fuel_per_joule_l(self, g_per_kwh: float) -> float: ...
 
 
+def model_key(model: DrivelineModel) -> tuple[float, ...]:
+    """What a cache of a model's results keys on besides its identity: its ``cache_key``
+    where it has one (a fitted road load changes more than the mass), else its mass."""
+    key = getattr(model, "cache_key", None)
+    return tuple(key) if key is not None else (float(model.mass_kg),)
+
+
 @dataclass(frozen=True, slots=True)
 class ShiftRule:
     """Economy shift rule: the highest gear with ``n >= n_low(load)`` that delivers the
@@ -204,9 +211,9 @@ def _row_cost(model: DrivelineModel, v_from: float, vg: np.ndarray, theta: float
 class StageCache:
     """Grid-to-grid stage transitions kept per slope, for DPs that solve overlapping
     look-aheads on one fixed grid (the physics seeds: each 50 m step shares 59 of its 60
-    stages with the previous one). Keyed by the model (identity, mass and its
-    ``cache_key`` if any: a fitted road load), the grid, the moves and the slope's exact
-    value; the oldest entries go first past ``max_entries``. ``hits`` / ``misses`` count stages."""
+    stages with the previous one). Keyed by the model (identity and :func:`model_key`),
+    the grid, the moves and the slope's exact value; the oldest entries go first past
+    ``max_entries``. ``hits`` / ``misses`` count stages."""
 
     def __init__(self, max_entries: int = 4096) -> None:
         self.max_entries = int(max_entries)
@@ -219,8 +226,7 @@ class StageCache:
                     theta: np.ndarray, ds: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """fuel, duration, feasible (K, nV, nD) of the moves ``i -> nxt[i, d]``."""
-        base = (id(model), float(model.mass_kg), getattr(model, "cache_key", None), float(ds),
-                vg.shape[0], float(vg[0]),
+        base = (id(model), *model_key(model), float(ds), vg.shape[0], float(vg[0]),
                 float(vg[-1]), nxt.shape[1])
         keys = [(*base, float(t)) for t in theta]
         missing = sorted({i for i, k in enumerate(keys) if k not in self._d},

@@ -53,6 +53,7 @@ from gateway.plan.dp import (
     StageCache,
     Transitions,
     geared_transitions,
+    model_key,
     relevant_gears,
     rollout,
     solve_dp,
@@ -144,7 +145,8 @@ class PccVehicleModel:
     def __post_init__(self) -> None:
         if not (5_000.0 <= self.mass_kg <= 80_000.0):
             raise ValueError(f"PCC mass estimate out of range: {self.mass_kg} kg")
-        if not (0 < self.driveline_efficiency <= 1 and self.cda_m2 > 0 and self.c_rr >= 0):
+        if not (0 < self.driveline_efficiency <= 1 and self.cda_m2 > 0 and self.c_rr >= 0
+                and math.isfinite(self.fired_loss_n)):
             raise ValueError(f"invalid PccVehicleModel: {self}")
 
     @property
@@ -255,39 +257,22 @@ class PccConfig:
 class MassModels:
     """A physics model at the mass the truck reports: ``get(mass_kg)`` is the base model
     with that mass (rounded to 100 kg, so that an estimate wandering by a few kilograms
-    does not rebuild it; the last one kept), the base model when no mass is given.
-    ``get(mass_kg, c_rr)`` is the model with a fitted road load (gateway.plan.roadload:
-    the mass and rolling resistance as given, already stepped by the tracker)."""
+    does not rebuild it; the last one kept), the base model when no mass is given."""
 
     def __init__(self, base: Any) -> None:
         self.base = base
-        self._last: tuple[tuple[float, ...], Any] | None = None
+        self._last: tuple[float, Any] | None = None
 
-    def get(self, mass_kg: float | None, c_rr: float | None = None,
-            fired_loss_n: float = 0.0) -> Any:
-        if c_rr is not None and hasattr(self.base, "with_road_load"):
-            key = (float(mass_kg if mass_kg is not None else self.base.mass_kg), float(c_rr),
-                   float(fired_loss_n))
-            if self._last is None or self._last[0] != key:
-                self._last = (key, self.base.with_road_load(*key))
-            return self._last[1]
+    def get(self, mass_kg: float | None) -> Any:
         if mass_kg is None or not math.isfinite(mass_kg) or not hasattr(self.base,
                                                                         "with_mass"):
             return self.base
         m = round(float(mass_kg) / 100.0) * 100.0
         if abs(m - float(self.base.mass_kg)) < 1.0:
             return self.base
-        if self._last is None or self._last[0] != (m,):
-            self._last = ((m,), self.base.with_mass(m))
+        if self._last is None or self._last[0] != m:
+            self._last = (m, self.base.with_mass(m))
         return self._last[1]
-
-
-def model_key(model: Any) -> tuple[float, ...]:
-    """What a cache of a model's results must key on besides its identity: its
-    ``cache_key`` where it has one (a fitted road load changes more than the mass), else
-    its mass."""
-    key = getattr(model, "cache_key", None)
-    return tuple(key) if key is not None else (float(model.mass_kg),)
 
 
 def _segment_slopes(la: LookAhead) -> np.ndarray:

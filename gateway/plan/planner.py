@@ -19,6 +19,7 @@ from gateway.features import DS, L_F
 from gateway.plan.arrival import CruiseArrival, CruiseReference
 from gateway.plan.futures import FutureConfig, FutureSampler, FutureSet
 from gateway.plan.optimize import Arrival, Optimizer, OptimizerConfig
+from gateway.plan.pcc import PccVehicleModel
 from gateway.plan.predictor import Predictor
 from gateway.plan.road import LookAhead, RouteState, RouteTracker
 from gateway.plan.roadload import RoadLoadSpec, RoadLoadTracker
@@ -192,8 +193,8 @@ class Planner:
             raise ValueError("feedforward 'physics' needs the physics seeds' model")
         self.road_load: RoadLoadTracker | None = None
         if c.road_load:
-            if self.seeds is None:
-                raise ValueError("road_load needs the physics seeds' model")
+            if self.seeds is None or not isinstance(self.seeds.model, PccVehicleModel):
+                raise ValueError("road_load needs the physics seeds' spec-sheet model")
             self.road_load = RoadLoadTracker(RoadLoadSpec.of(self.seeds.model))
         arrival = None
         if c.arrival == "cruise":
@@ -251,14 +252,11 @@ class Planner:
                                 f"s = {la.s_route:.0f} m)")
         fs = self.future_sampler.sample(v0, vt, la)
         c = self.config
-        hist = None
-        if self.road_load is not None and self.seeds is not None:
-            # this step plans with the fit of the history before it (the first step with
-            # its own); the fit of its own history is for the next step, so that a moved
-            # model is what :meth:`prepare` solves off the critical path
-            hist = store.arrays() if isinstance(store, PrimitiveStore) else store
-            if self.road_load.fits == 0:
-                self.seeds.road_load = self.road_load.update(hist, mass_kg)
+        # this step plans with the road load fitted to the history before it (the first
+        # step with its own); its own history's fit is for the next step, so that a moved
+        # model is what :meth:`prepare` solves, off the critical path
+        if self.road_load is not None and self.road_load.fits == 0:
+            self._fit_road_load(store, mass_kg)
         n_sampled = fs.futures.shape[0]
         if self.seeds is not None:
             try:
@@ -320,12 +318,19 @@ class Planner:
                 plan.info["late_s"] = self.schedule.late_s
             if arrival is not None:
                 plan.info["arrival_budget_s"] = arrival.budget_s
-        if hist is not None and self.road_load is not None and self.seeds is not None:
-            self.seeds.road_load = self.road_load.update(hist, mass_kg)
+        if self.road_load is not None:
+            self._fit_road_load(store, mass_kg)
         plan.info.update({"n_sampled": n_sampled, "seed": int(plan.index >= n_sampled),
                           "tier": int(samples.tier), "anchors": int(fs.anchors.shape[0]),
                           "route_state": la.state.value, "s_route": float(la.s_route)})
         return PlanStep(plan, fs, pred)
+
+    def _fit_road_load(self, store: PrimitiveStore | History, mass_kg: float | None) -> None:
+        """Fit the road load to ``store``'s newest points and give it to the seed model."""
+        assert self.road_load is not None and self.seeds is not None
+        n = self.road_load.config.window_points + 1
+        hist = store.arrays(n) if isinstance(store, PrimitiveStore) else store
+        self.seeds.road_load = self.road_load.update(hist, mass_kg)
 
     def prepare(self, lookahead: LookAhead, v_target: float, v_next: float,
                 mass_kg: float | None = None) -> bool:

@@ -32,11 +32,12 @@ stage cache keeps serving 59 of 60 stages.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from gateway.features import DS, I_A, I_S, I_T, I_THETA, I_V
+from gateway.plan.pcc import PccVehicleModel
 from gateway.plan.store import History
 
 G = 9.81
@@ -106,15 +107,23 @@ class RoadLoadSpec:
     reference_torque_nm: float
 
     @staticmethod
-    def of(model: object) -> RoadLoadSpec:
-        m = model
+    def of(m: PccVehicleModel) -> RoadLoadSpec:
         return RoadLoadSpec(
-            mass_kg=float(m.mass_kg), c_rr=float(m.c_rr),  # type: ignore[attr-defined]
-            k_air=0.5 * float(m.air_density) * float(m.cda_m2),  # type: ignore[attr-defined]
-            driveline_efficiency=float(m.driveline_efficiency),  # type: ignore[attr-defined]
-            rotating_mass_factor=float(m.rotating_mass_factor),  # type: ignore[attr-defined]
-            aux_power_w=1000.0 * float(m.aux_power_kw),  # type: ignore[attr-defined]
-            reference_torque_nm=float(m.reference_torque_nm))  # type: ignore[attr-defined]
+            mass_kg=float(m.mass_kg), c_rr=float(m.c_rr),
+            k_air=0.5 * float(m.air_density) * float(m.cda_m2),
+            driveline_efficiency=float(m.driveline_efficiency),
+            rotating_mass_factor=float(m.rotating_mass_factor),
+            aux_power_w=1000.0 * float(m.aux_power_kw),
+            reference_torque_nm=float(m.reference_torque_nm))
+
+
+@dataclass(frozen=True, slots=True)
+class RoadLoad:
+    """What the seed model takes from a fit (``PccVehicleModel.with_road_load``)."""
+
+    mass_kg: float
+    c_rr: float
+    fired_loss_n: float = 0.0  # the force the engine loses only while pulling [N]
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,6 +135,10 @@ class RoadLoadFit:
     points: int  # points fitted (after trimming)
     coast_points: int  # of which coasting
     rms_n: float  # residual RMS [N]
+
+    @property
+    def load(self) -> RoadLoad:
+        return RoadLoad(self.mass_kg, self.c_rr, self.fired_loss_n)
 
 
 def _points(history: History, spec: RoadLoadSpec, c: RoadLoadConfig
@@ -217,19 +230,18 @@ def _posterior(design: np.ndarray, y: np.ndarray, prior_mean: np.ndarray,
 
 class RoadLoadTracker:
     """The road load the seed model uses: the latest fit, moved only in steps
-    (``config.mass_step``, ``config.c_rr_step``), restarted when the prior mass (the
-    bus's estimate) changes by more than a step."""
+    (``config.mass_step``, ``c_rr_step``, ``fired_step_n``), restarted when the prior mass
+    (the bus's estimate) changes by more than a step."""
 
     def __init__(self, spec: RoadLoadSpec, config: RoadLoadConfig | None = None) -> None:
         self.spec = spec
         self.config = config or RoadLoadConfig()
-        self.current: RoadLoadFit | None = None
-        self.last_fit: RoadLoadFit | None = None
+        self.current: RoadLoad | None = None
         self._prior: float | None = None
         self.fits = 0
         self.moves = 0
 
-    def update(self, history: History, mass_prior_kg: float | None) -> RoadLoadFit | None:
+    def update(self, history: History, mass_prior_kg: float | None) -> RoadLoad | None:
         """Fit ``history`` (``mass_prior_kg``: the bus's mass, else the spec's); the road
         load in force (None: not enough fired points yet, the spec sheet's)."""
         c = self.config
@@ -238,15 +250,13 @@ class RoadLoadTracker:
             self._prior, self.current = prior, None
         fit = fit_road_load(history, self.spec, prior, c)
         self.fits += 1
-        self.last_fit = fit
         if fit is None:
             return self.current
         cur = self.current
         if (cur is None or abs(fit.mass_kg - cur.mass_kg) > c.mass_step * cur.mass_kg
                 or abs(fit.c_rr - cur.c_rr) > c.c_rr_step
                 or abs(fit.fired_loss_n - cur.fired_loss_n) > c.fired_step_n):
-            self.current = replace(fit, mass_kg=round(fit.mass_kg / 10.0) * 10.0,
-                                   c_rr=round(fit.c_rr, 5),
-                                   fired_loss_n=round(fit.fired_loss_n))
+            self.current = RoadLoad(round(fit.mass_kg / 10.0) * 10.0, round(fit.c_rr, 5),
+                                    float(round(fit.fired_loss_n)))
             self.moves += 1
         return self.current

@@ -27,9 +27,16 @@ from typing import Any
 
 import numpy as np
 
-from gateway.plan.dp import DpSolution, DrivelineModel, StageCache, rollout, solve_dp
-from gateway.plan.pcc import MassModels, PccConfig, TimePrices, member_problem, model_key
-from gateway.plan.roadload import RoadLoadFit
+from gateway.plan.dp import (
+    DpSolution,
+    DrivelineModel,
+    StageCache,
+    model_key,
+    rollout,
+    solve_dp,
+)
+from gateway.plan.pcc import MassModels, PccConfig, TimePrices, member_problem
+from gateway.plan.roadload import RoadLoad
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,7 +106,8 @@ class PhysicsSeeds:
         self._solved: OrderedDict[tuple[Any, ...], DpSolution] = OrderedDict()
         # the trip's fitted road load (gateway.plan.roadload, set by the planner each
         # step); None: the spec sheet at the reported mass
-        self.road_load: RoadLoadFit | None = None
+        self.road_load: RoadLoad | None = None
+        self._fitted: tuple[RoadLoad, DrivelineModel] | None = None  # its model, kept
         self.solved = 0  # backward passes run
         self.reused = 0  # look-aheads whose solution was already there (prepared)
 
@@ -108,10 +116,12 @@ class PhysicsSeeds:
         with the road load fitted from the trip (:attr:`road_load`, when set: its mass,
         rolling resistance and pulling loss instead)."""
         rl = self.road_load
-        if rl is not None:
-            return self.models.get(  # type: ignore[no-any-return]
-                rl.mass_kg, rl.c_rr, rl.fired_loss_n)
-        return self.models.get(mass_kg)  # type: ignore[no-any-return]
+        if rl is None:
+            return self.models.get(mass_kg)  # type: ignore[no-any-return]
+        if self._fitted is None or self._fitted[0] != rl:
+            self._fitted = (rl, self.model.with_road_load(  # type: ignore[attr-defined]
+                rl.mass_kg, rl.c_rr, rl.fired_loss_n))
+        return self._fitted[1]
 
     def price(self, v_target: float, mass_kg: float | None = None) -> float:
         """The flat-road price of time [L/s] at ``v_target`` in the seed model."""

@@ -180,11 +180,10 @@ def _road_load_of(info: dict[str, Any]) -> Any:
     """The road load a plan was made with (its info), None when the spec sheet's."""
     if "c_rr" not in info:
         return None
-    from gateway.plan.roadload import RoadLoadFit
+    from gateway.plan.roadload import RoadLoad
 
-    return RoadLoadFit(mass_kg=float(info["mass_kg"]), c_rr=float(info["c_rr"]),
-                       fired_loss_n=float(info.get("fired_loss_n", 0.0)), offset_n=0.0,
-                       points=0, coast_points=0, rms_n=0.0)
+    return RoadLoad(float(info["mass_kg"]), float(info["c_rr"]),
+                    float(info.get("fired_loss_n", 0.0)))
 
 
 # --- per-state figures -----------------------------------------------------------------------

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gateway.features import DS, M
-from gateway.plan.pcc import MassModels, PccVehicleModel, TimePrices
+from gateway.plan.pcc import PccVehicleModel, TimePrices
 from gateway.plan.roadload import (
     RoadLoadConfig,
     RoadLoadSpec,
@@ -169,15 +169,43 @@ def test_tracker_moves_the_model_only_in_steps() -> None:
     assert tr.moves == before + 1
 
 
-def test_models_and_caches_tell_road_loads_apart() -> None:
-    models = MassModels(SPEC)
-    a = models.get(33_000.0, 0.0070)
-    assert (a.mass_kg, a.c_rr) == (33_000.0, 0.0070)
-    assert models.get(33_000.0, 0.0070) is a
-    b = models.get(33_000.0, 0.0080)
-    assert b.c_rr == 0.0080
+def test_the_seed_model_and_its_caches_tell_road_loads_apart() -> None:
+    from gateway.plan.dp import model_key
+    from gateway.plan.roadload import RoadLoad
+    from gateway.plan.seeds import PhysicsSeeds
+
+    seeds = PhysicsSeeds(SPEC)
+    assert seeds.model_at(36_000.0).mass_kg == 36_000.0  # the bus's mass, spec sheet
+    seeds.road_load = RoadLoad(33_000.0, 0.0070, 150.0)
+    a = seeds.model_at(36_000.0)  # the fit instead of the bus's mass
+    assert (a.mass_kg, a.c_rr, a.fired_loss_n) == (33_000.0, 0.0070, 150.0)
+    seeds.road_load = RoadLoad(33_000.0, 0.0070, 150.0)  # an equal fit: the same model
+    assert seeds.model_at(None) is a
+    seeds.road_load = RoadLoad(33_000.0, 0.0080, 150.0)
+    b = seeds.model_at(None)
+    assert b.c_rr == 0.0080 and model_key(a) != model_key(b)
+    assert model_key(SPEC.with_mass(33_000.0)) != model_key(a)  # same mass, other load
     prices = TimePrices()
     assert prices.get(a, 22.0) != prices.get(b, 22.0)
+    # the seeds of the two road loads on one look-ahead differ (the DP's caches apart)
+    th = np.full(60, 0.02)
+    seeds.road_load = RoadLoad(33_000.0, 0.0070)
+    lo = seeds.futures(22.0, 22.0, th)
+    seeds.road_load = RoadLoad(33_000.0, 0.0120)
+    hi = seeds.futures(22.0, 22.0, th)
+    assert lo.shape != hi.shape or not np.allclose(lo, hi)
+
+
+def test_a_pulling_loss_costs_torque_only_while_pulling() -> None:
+    lossy = SPEC.with_road_load(40_000.0, SPEC.c_rr, 400.0)
+    v = np.full(3, 22.0)
+    pull = lossy.transitions(v, v, np.zeros(3), DS).torque_nm \
+        - SPEC.transitions(v, v, np.zeros(3), DS).torque_nm
+    assert np.all(pull > 0)
+    coast = lossy.transitions(v, v, np.full(3, -0.04), DS)
+    spec_coast = SPEC.transitions(v, v, np.full(3, -0.04), DS)
+    np.testing.assert_allclose(coast.torque_nm, spec_coast.torque_nm)
+    np.testing.assert_allclose(coast.fuel_l, spec_coast.fuel_l)
 
 
 def test_config_is_checked() -> None:
@@ -226,7 +254,7 @@ def test_the_planner_gives_the_seed_model_the_trips_road_load() -> None:
     model = fitted.seeds.model_at(36_000.0)
     assert (model.mass_kg, model.c_rr) == (a.plan.info["mass_kg"],
                                                        a.plan.info["c_rr"])
-    with pytest.raises(ValueError, match="road_load needs"):
+    with pytest.raises(ValueError, match="road_load needs the physics seeds"):
         Planner(PhysicsTestDoublePredictor(), tracker, config=PlanStepConfig(road_load=True))
 
 
