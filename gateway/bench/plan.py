@@ -197,6 +197,17 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
     }
     for key, vals in parts.items():
         figures[f"{key}_p50_ms"] = _percentile(np.array(vals), 50)
+    shift = getattr(planner, "shift", None)
+    if shift is not None:  # the shift-rule fit prepare runs every planner.shift_refit_m
+        from gateway.plan.shiftfit import fit_shift_rule
+
+        hist = store.arrays(shift.config.window_points)
+        fit_ms = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            fit_shift_rule(hist, shift.model, shift.rule, shift.config)
+            fit_ms.append((time.perf_counter() - t0) * 1e3)
+        figures["shift_fit_p50_ms"] = _percentile(np.array(fit_ms), 50)
     if name.startswith("onnx") and args.naive_iterations > 0:
         # the baseline: the whole unsplit model on every candidate, same inputs, same run
         from gateway.plan.predict import load_predictor

@@ -163,10 +163,18 @@ class PccVehicleModel:
         return replace(self, mass_kg=float(mass_kg), c_rr=float(c_rr),
                        fired_loss_n=float(fired_loss_n))
 
+    def with_shift(self, rule: ShiftRule) -> PccVehicleModel:
+        """This model with another shift rule (one fitted to the truck's own gear choice:
+        gateway.plan.shiftfit)."""
+        return replace(self, shift=rule)
+
     @property
-    def cache_key(self) -> tuple[float, float, float]:
+    def cache_key(self) -> tuple[float, ...]:
         """What caches of this model's results key on besides its identity."""
-        return float(self.mass_kg), float(self.c_rr), float(self.fired_loss_n)
+        r = self.shift
+        return (float(self.mass_kg), float(self.c_rr), float(self.fired_loss_n),
+                float(r.n_low_base_rpm), float(r.n_low_full_rpm), float(r.n_min_rpm),
+                float(r.n_max_rpm), float(r.econ_reserve))
 
     def fuel_per_joule_l(self, g_per_kwh: float) -> float:
         """Fuel [L] per joule at the wheels when the engine makes it at ``g_per_kwh``."""

@@ -25,6 +25,7 @@ from gateway.plan.road import LookAhead, RouteState, RouteTracker
 from gateway.plan.roadload import RoadLoadSpec, RoadLoadTracker
 from gateway.plan.sampling import PastSampler, SamplerConfig, latest_window
 from gateway.plan.seeds import PhysicsSeeds
+from gateway.plan.shiftfit import ShiftRuleTracker
 from gateway.plan.store import History, PrimitiveStore
 from gateway.plan.types import Plan, PlanningError
 
@@ -83,6 +84,10 @@ class PlanStepConfig:
     # plan.roadload) and give them to the seed model (its seeds, feed-forward, tie-break
     # and price of time) instead of the spec sheet's at the bus's mass; needs the seeds
     road_load: bool = False
+    # fit the seed model's shift rule to the gears the truck chose on this trip's past
+    # (gateway.plan.shiftfit) every ``shift_refit_m`` of new points; needs the seeds
+    shift_fit: bool = False
+    shift_refit_m: float = 1000.0
 
 
 def flat_pair(v_target: float, dv: float, l_f: int = L_F) -> np.ndarray:
@@ -196,6 +201,17 @@ class Planner:
             if self.seeds is None or not isinstance(self.seeds.model, PccVehicleModel):
                 raise ValueError("road_load needs the physics seeds' spec-sheet model")
             self.road_load = RoadLoadTracker(RoadLoadSpec.of(self.seeds.model))
+        self.shift: ShiftRuleTracker | None = None
+        if c.shift_fit:
+            if self.seeds is None or not isinstance(self.seeds.model, PccVehicleModel):
+                raise ValueError("shift_fit needs the physics seeds' spec-sheet model")
+            if not c.shift_refit_m > 0.0:
+                raise ValueError(f"shift_refit_m must be > 0, got {c.shift_refit_m}")
+            self.shift = ShiftRuleTracker(self.seeds.model)
+        # the window the next shift fit reads (taken at a step's end, fitted by prepare or
+        # by the next step, whichever comes first) and where the last one ended [m]
+        self._shift_window: History | None = None
+        self._shift_s: float | None = None
         arrival = None
         if c.arrival == "cruise":
             if self.seeds is None:
@@ -257,6 +273,10 @@ class Planner:
         # model is what :meth:`prepare` solves, off the critical path
         if self.road_load is not None and self.road_load.fits == 0:
             self._fit_road_load(store, mass_kg)
+        if self.shift is not None:
+            if self._shift_window is None and self._shift_s is None:  # the trip's first
+                self._take_shift_window(store)
+            self._fit_shift()
         n_sampled = fs.futures.shape[0]
         if self.seeds is not None:
             try:
@@ -320,6 +340,13 @@ class Planner:
                 plan.info["arrival_budget_s"] = arrival.budget_s
         if self.road_load is not None:
             self._fit_road_load(store, mass_kg)
+        if self.shift is not None:
+            r = self.shift.rule
+            plan.info.update({"shift_base_rpm": r.n_low_base_rpm,
+                              "shift_full_rpm": r.n_low_full_rpm,
+                              "shift_reserve": r.econ_reserve})
+            if self._shift_s is None or s_now - self._shift_s >= c.shift_refit_m:
+                self._take_shift_window(store)
         plan.info.update({"n_sampled": n_sampled, "seed": int(plan.index >= n_sampled),
                           "tier": int(samples.tier), "anchors": int(fs.anchors.shape[0]),
                           "route_state": la.state.value, "s_route": float(la.s_route)})
@@ -331,6 +358,25 @@ class Planner:
         n = self.road_load.config.window_points + 1
         hist = store.arrays(n) if isinstance(store, PrimitiveStore) else store
         self.seeds.road_load = self.road_load.update(hist, mass_kg)
+
+    def _take_shift_window(self, store: PrimitiveStore | History) -> None:
+        """Keep ``store``'s newest points for the next shift fit (:meth:`_fit_shift`)."""
+        assert self.shift is not None
+        n = self.shift.config.window_points
+        if isinstance(store, PrimitiveStore):
+            hist = store.arrays(n)
+        else:
+            hist = History(store.data[-n:], store.s_end[-n:], store.valid[-n:])
+        if len(hist):
+            self._shift_window = hist
+            self._shift_s = float(hist.s_end[-1])
+
+    def _fit_shift(self) -> None:
+        """Fit the kept window (if any) and give the rule to the seed model."""
+        if self.shift is None or self._shift_window is None or self.seeds is None:
+            return
+        hist, self._shift_window = self._shift_window, None
+        self.seeds.set_shift(self.shift.update(hist))
 
     def prepare(self, lookahead: LookAhead, v_target: float, v_next: float,
                 mass_kg: float | None = None) -> bool:
@@ -344,6 +390,7 @@ class Planner:
             return False
         if not (np.isfinite(v_target) and np.isfinite(v_next)):
             return False
+        self._fit_shift()  # before the DP, so that it solves the model the step will use
         self.seeds.prepare(float(v_next), float(v_target), lookahead.theta, mass_kg)
         return True
 

@@ -30,6 +30,7 @@ import numpy as np
 from gateway.plan.dp import (
     DpSolution,
     DrivelineModel,
+    ShiftRule,
     StageCache,
     model_key,
     rollout,
@@ -110,6 +111,17 @@ class PhysicsSeeds:
         self._fitted: tuple[RoadLoad, DrivelineModel] | None = None  # its model, kept
         self.solved = 0  # backward passes run
         self.reused = 0  # look-aheads whose solution was already there (prepared)
+
+    def set_shift(self, rule: ShiftRule) -> bool:
+        """Draw the seeds with ``rule`` as the model's shift rule from now on (one fitted
+        to the truck's gear choice: gateway.plan.shiftfit); True when that changed the
+        model."""
+        if rule == getattr(self.model, "shift", rule):
+            return False
+        self.model = self.model.with_shift(rule)  # type: ignore[attr-defined]
+        self.models = MassModels(self.model)
+        self._fitted = None
+        return True
 
     def model_at(self, mass_kg: float | None = None) -> DrivelineModel:
         """The seed model with the truck's reported mass (the configured one if None), or

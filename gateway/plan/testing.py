@@ -9,10 +9,12 @@ BSFC curve; it ignores the sample primitives and the latest data.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from gateway.features import DS
+from gateway.features import DS, I_A, I_F, I_S, I_T, I_THETA, I_V, M
+from gateway.plan.store import History
 
 G = 9.80665
 
@@ -78,3 +80,20 @@ def synthetic_history(n: int = 2200, seed: int = 0, v: float = 22.0) -> np.ndarr
     pred = PhysicsTestDoublePredictor().predict(np.zeros(0), np.zeros(0), fut)[0]
     return np.concatenate([fut[0], pred.astype(np.float64)], axis=1)
 
+
+
+def driven_history(truck: Any, theta: np.ndarray, v: np.ndarray) -> History:
+    """The 50 m points ``truck`` (a driveline model, e.g. ``PccVehicleModel``) leaves on
+    ``theta`` (n,) at speeds ``v`` (n + 1 end points; the first is the start): torque,
+    engine speed and fuel from its own transitions, gears by its own shift rule."""
+    v0, v1 = v[:-1], v[1:]
+    tr = truck.transitions(v0, v1, theta, DS)
+    n = v1.shape[0]
+    d = np.zeros((n, M))
+    d[:, I_V] = v1
+    d[:, I_A] = (v1 * v1 - v0 * v0) / (2.0 * DS)
+    d[:, I_THETA] = theta
+    d[:, I_T] = 100.0 * tr.torque_nm / truck.reference_torque_nm
+    d[:, I_S] = tr.rpm
+    d[:, I_F] = tr.fuel_l
+    return History(d, DS * np.arange(1, n + 1, dtype=np.float64), np.ones(n, dtype=bool))

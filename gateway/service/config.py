@@ -118,6 +118,14 @@ class PlannerConfig:
     # Off: at K=1 it saved no fuel and its seeds were worse in the truth
     # (docs/EVALUATION.md, "The trip's road load")
     road_load: bool = False
+    # the physics seeds' model picks its gears by a shift rule fitted to the gears the
+    # truck's own gearbox chose on this trip (gateway.plan.shiftfit: engine speed over
+    # road speed per 50 m against the load), refitted every km, instead of the spec
+    # sheet's generic AMT rule; its seeds, feed-forward, tie-break and price of time
+    # follow. Needs physics_seeds. On: at K=1 the same fuel as PCC with fewer hand-backs,
+    # at K=0 0.15 % ahead of it, the instrument's family gap 0.58 -> 0.51 %
+    # (docs/EVALUATION.md, "The truck's gear choice")
+    shift_fit: bool = True
     # candidates per anchor bound: x^2 sampled futures (plus the physics seeds). 16, not
     # the paper's 20: chosen by the 25 ms planning budget (`npc bench plan`) at the same
     # fuel as 20 in the full Table II (README, "planning step"; docs/EVALUATION.md)
@@ -220,6 +228,9 @@ class GatewayConfig:
         if p.road_load:
             _check(p.physics_seeds, "planner.road_load", "physics_seeds = true (the "
                    "spec-sheet model to fit)", p.physics_seeds)
+        if p.shift_fit:
+            _check(p.physics_seeds, "planner.shift_fit", "physics_seeds = true (the "
+                   "spec-sheet model whose shift rule is fitted)", p.physics_seeds)
         _check(0 <= p.cruise_overspeed_mps <= 5, "planner.cruise_overspeed_mps", "0..5 m/s",
                p.cruise_overspeed_mps)
         _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)

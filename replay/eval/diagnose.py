@@ -49,7 +49,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -113,6 +113,9 @@ class _State:
     # the seed model's road load the drive's step planned with (planner.road_load), so
     # that the instrument's tie-break is that step's; None: the spec's
     road_load: Any = None
+    # the seed model's shift rule the step planned with (planner.shift_fit); None: the
+    # spec's
+    shift: Any = None
 
 
 class _Recorder:
@@ -169,7 +172,8 @@ class _CapturingPlanner:
             kept = _State(s, float(step.plan.v_start), float(step.plan.v_target), samples,
                           latest, fut, int(step.plan.index),
                           int(step.plan.info.get("n_sampled", fut.shape[0])),
-                          road_load=_road_load_of(step.plan.info))
+                          road_load=_road_load_of(step.plan.info),
+                          shift=_shift_of(step.plan.info))
             self.states.append(kept)
         self._prev = (s, kept)
         self.calls += 1
@@ -184,6 +188,17 @@ def _road_load_of(info: dict[str, Any]) -> Any:
 
     return RoadLoad(float(info["mass_kg"]), float(info["c_rr"]),
                     float(info.get("fired_loss_n", 0.0)))
+
+
+# the fitted shift rule's figures in a state's row (planner.shift_fit)
+SHIFT_KEYS = ("shift_base_rpm", "shift_full_rpm", "shift_reserve")
+
+
+def _shift_of(info: dict[str, Any]) -> Any:
+    """The fitted shift rule a plan was made with (its info), None when the spec's."""
+    if "shift_base_rpm" not in info:
+        return None
+    return tuple(float(info[k]) for k in SHIFT_KEYS)
 
 
 # --- per-state figures -----------------------------------------------------------------------
@@ -454,21 +469,30 @@ def run_road(spec: DiagnoseSpec) -> list[dict[str, Any]]:
         from gateway.plan.seeds import PhysicsSeeds
 
         truth_seeds = PhysicsSeeds(cost.truth.model, planner.seeds.config)
+    spec_rule = getattr(planner.seeds.model, "shift", None) if planner.seeds else None
     rows = []
     for st in states:
         # the price of time is the instrument's currency: the spec sheet's at the bus's
         # mass for every configuration, so that figures compare across them
         if planner.seeds is not None:
             planner.seeds.road_load = None
+            if spec_rule is not None:
+                planner.seeds.set_shift(spec_rule)
         lam = planner.price_of_time(st.v_target) \
             if p.cost == "time" and planner.seeds is not None else 0.0
         if planner.seeds is not None:  # the tie-break the drive's step made
             planner.seeds.road_load = st.road_load
+            if st.shift is not None and spec_rule is not None:
+                planner.seeds.set_shift(replace(spec_rule, n_low_base_rpm=st.shift[0],
+                                                n_low_full_rpm=st.shift[1],
+                                                econ_reserve=st.shift[2]))
         row = _state_figures(st, cost, opt, predictors, dp_config, bound, lam, planner,
                              truth_seeds)
         row["time_price"] = lam
         row.update({"road": spec.road, "road_index": spec.road_index,
                     "mass_kg": params.gross_mass_kg})
+        if st.shift is not None:
+            row.update(zip(SHIFT_KEYS, st.shift, strict=True))
         rows.append(row)
     return rows
 
@@ -510,6 +534,9 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> Diagnosis:
         for key in ("family_gap", "lines_gap", "truth_seeds_gap", "band_regret", "track_dv",
                     "track_fuel_ratio", "driven_pick_infeasible", "feasible_share"):
             g[key] = _mean(rs, key)
+        for key in SHIFT_KEYS:
+            if any(key in r for r in rs):
+                g[key] = _mean(rs, key)
         g["track_abs_dv"] = float(np.nanmean([abs(r["track_dv"]) for r in rs
                                               if "track_dv" in r] or [math.nan]))
         for m in models:
@@ -550,6 +577,17 @@ def markdown(d: Diagnosis) -> str:
             per(g, "kendall", "{:.2f}"), per(g, "top1", "{:.2f}"), per(g, "top5", "{:.2f}"),
             per(g, "speed_price", "{:.2f}"), f"{g['track_abs_dv']:.3f}",
             f"{g['track_fuel_ratio']:.3f}", f"{g['driven_pick_infeasible']:.2f}"]) + " |")
+    a = d.groups.get("all", {})
+    if SHIFT_KEYS[0] in a:
+        from gateway.plan.dp import ShiftRule
+
+        spec = ShiftRule()
+        lines.append("")
+        lines.append(f"Seed model's fitted shift rule (planner.shift_fit), mean over the states: "
+                     f"n_low {a[SHIFT_KEYS[0]]:.0f} rpm at zero load, {a[SHIFT_KEYS[1]]:.0f} "
+                     f"rpm at full load, torque reserve {100.0 * a[SHIFT_KEYS[2]]:.1f} % "
+                     f"(spec sheet {spec.n_low_base_rpm:.0f} / {spec.n_low_full_rpm:.0f} rpm, "
+                     f"{100.0 * spec.econ_reserve:.0f} %)")
     return "\n".join(lines)
 
 

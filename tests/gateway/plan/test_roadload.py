@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.features import DS, M
+from gateway.features import DS
 from gateway.plan.pcc import PccVehicleModel, TimePrices
 from gateway.plan.roadload import (
     RoadLoadConfig,
@@ -14,24 +14,9 @@ from gateway.plan.roadload import (
     fit_road_load,
 )
 from gateway.plan.store import History
+from gateway.plan.testing import driven_history as drive
 
 SPEC = PccVehicleModel(mass_kg=40_000.0)
-
-
-def drive(truck: PccVehicleModel, theta: np.ndarray, v: np.ndarray) -> History:
-    """The 50 m points ``truck`` leaves on ``theta`` at speeds ``v`` (n + 1 end points;
-    the first is the start): torque and engine speed from its own transitions."""
-    v0, v1 = v[:-1], v[1:]
-    tr = truck.transitions(v0, v1, theta, DS)
-    n = v1.shape[0]
-    d = np.zeros((n, M))
-    d[:, 0] = v1
-    d[:, 1] = (v1 * v1 - v0 * v0) / (2.0 * DS)
-    d[:, 2] = theta
-    d[:, 3] = 100.0 * tr.torque_nm / truck.reference_torque_nm
-    d[:, 4] = tr.rpm
-    d[:, 5] = tr.fuel_l
-    return History(d, DS * np.arange(1, n + 1, dtype=np.float64), np.ones(n, dtype=bool))
 
 
 def hilly(n: int = 200, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

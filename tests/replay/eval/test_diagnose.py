@@ -85,6 +85,9 @@ def test_one_road_gives_the_figures_of_every_state():
     assert d.states == len(rows) and "all" in d.groups
     assert "| all |" in dg.markdown(d) and "speed price" in dg.markdown(d)
     assert "lines alone" in dg.markdown(d) and "seeds knowing the truck" in dg.markdown(d)
+    # the gateway's default fits the seed model's shift rule; 800 m are too few points
+    # for a fit, so the states planned with the spec sheet's rule
+    assert r["shift_base_rpm"] == 900.0 and "fitted shift rule" in dg.markdown(d)
     for m in dg.MODELS:
         assert math.isfinite(d.groups["all"][f"{m}.speed_price"])
 
@@ -157,3 +160,11 @@ def test_a_state_keeps_the_road_load_its_step_planned_with():
     assert dg._road_load_of({"mass_kg": 40_000.0}) is None
     rl = dg._road_load_of({"mass_kg": 31_000.0, "c_rr": 0.0071, "fired_loss_n": 120.0})
     assert (rl.mass_kg, rl.c_rr, rl.fired_loss_n) == (31_000.0, 0.0071, 120.0)
+
+
+def test_a_state_keeps_the_shift_rule_its_step_planned_with():
+    """With ``planner.shift_fit`` a state keeps its step's fitted rule (its plan's info)
+    for the instrument's tie-break; the spec sheet's rule otherwise."""
+    assert dg._shift_of({"mass_kg": 40_000.0}) is None
+    assert dg._shift_of({"shift_base_rpm": 860.0, "shift_full_rpm": 1140.0,
+                         "shift_reserve": 0.05}) == (860.0, 1140.0, 0.05)
