@@ -39,6 +39,10 @@ class VehicleState:
     brake_switch: Value = field(default_factory=Value)  # SPN 597: 0 released, 1 pressed
     clutch_switch: Value = field(default_factory=Value)  # SPN 598: 0 released, 1 pressed
     parking_brake: Value = field(default_factory=Value)  # SPN 70
+    # bus time of the last frame that reported the service brake pressed (CCVS1 SPN 597
+    # or EBC1 SPN 1121 = 1; set by the gateway core): a press stays seen for the
+    # supervisor's brake_hold_s even if a later frame says released before it looks
+    brake_pressed_t: float = float("-inf")
     cruise_active: Value = field(default_factory=Value)  # SPN 595: 0 off, 1 active
     cruise_set_speed_mps: Value = field(default_factory=Value)  # SPN 86 converted to m/s
     # LFE1

@@ -108,6 +108,11 @@ class SupervisorConfig:
     max_speed_mps: float = 25.0
     eec1_stale_s: float = 0.1  # EEC1 is sent every 10-20 ms
     ccvs1_stale_s: float = 0.25  # CCVS1 every 100 ms: 2.5 periods
+    # a frame that reported the brake pressed disengages for this long whatever frames
+    # come after it (the state keeps the newest frame only: a press followed within a
+    # tick by a frame that says released, e.g. from a second sender on the cab
+    # controller's address, would otherwise never be seen) [s]
+    brake_hold_s: float = 0.1
     plan_timeout_s: float = 5.0  # ~2 planning steps at highway speed
     release_frames: int = 2
     reengage_after_s: float = 2.0
@@ -203,6 +208,9 @@ class Supervisor:
         pedal_b = _fresh(state.brake_pedal_pct, t, c.ebc1_stale_s)
         if _is(brake, 1):
             out.append((Reason.BRAKE, ""))
+        elif t - state.brake_pressed_t <= c.brake_hold_s:
+            out.append((Reason.BRAKE, f"pressed {1e3 * (t - state.brake_pressed_t):.0f} ms "
+                                      f"ago (now {brake})"))
         elif _is(ebs, 1) or (pedal_b is not None and pedal_b > c.brake_pedal_pct):
             out.append((Reason.BRAKE, f"EBC1: brake switch {ebs}, pedal {pedal_b} %"))
         elif c.require_brake_signal and not _is(brake, 0):

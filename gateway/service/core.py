@@ -428,6 +428,11 @@ class GatewayCore:
         if dm is None:
             return None
         self.counts.decoded += 1
+        st = self.state
+        if (dm.pgn == pgns.CCVS1 and st.brake_switch.value == 1 and st.brake_switch.t == t) \
+                or (dm.pgn == pgns.EBC1 and st.ebs_brake_switch.value == 1
+                    and st.ebs_brake_switch.t == t):
+            st.brake_pressed_t = t  # this frame said pressed (supervisor.brake_hold_s)
         if dm.pgn == pgns.VDHR and self.tracker is None and self._odometer_start is not None:
             self._place_on_route()
         for prim in self.accumulator.update(t, self.state):

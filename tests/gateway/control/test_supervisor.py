@@ -715,3 +715,15 @@ def test_own_address_is_the_one_held_now():
     disengage_check(sup, t, fresh_state(t, ctrl=0x80), cmd(40.0), None)
     disengage_check(sup, t + DT, fresh_state(t + DT, ctrl=OWN), cmd(40.0),
                     Reason.FOREIGN_CONTROLLER)
+
+
+@pytest.mark.parametrize("age", [0.0, 0.005, 0.05, 0.099, 0.1, 0.101, 0.5])
+def test_a_brake_press_is_held_for_brake_hold_s_whatever_came_after(age):
+    """The state says released (a later frame), but a frame said pressed ``age`` ago:
+    within ``brake_hold_s`` that is a brake, after it not."""
+    hold = SupervisorConfig().brake_hold_s
+    t = 10.0
+    s = fresh_state(t, brake=0)
+    s.brake_pressed_t = t - age
+    reasons = [r for r, _ in Supervisor(SupervisorConfig(own_sa=OWN)).conditions(t, s, cmd())]
+    assert (Reason.BRAKE in reasons) is (age <= hold)

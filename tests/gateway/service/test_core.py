@@ -126,6 +126,36 @@ def test_brake_disengages_within_100ms_and_reengages(params, road):
     assert slots.engaged_frames_after(t_brake + 3.0) > 100  # re-engaged after release
 
 
+def test_a_brake_press_masked_by_a_released_frame_within_the_tick_still_disengages(params, road):
+    """A second sender on the cab controller's address (the HIL test's injector, or a
+    spoofer) reports the brake pressed just before the cab controller's own frame says
+    released, in the same 10 ms: the state ends each slot released, but the press is
+    held for ``brake_hold_s`` and the gateway lets go within 100 ms."""
+    core = make_core(road)
+    slots = Slots()
+    t_brake = 20.0
+    cab = build_id(6, pgns.CCVS1, CAB_SA)
+    masked = []
+
+    def brake(t, frames):
+        if t_brake <= t < t_brake + 0.5:
+            for k, f in enumerate(frames):
+                if f.arbitration_id == cab:  # the press right before the cab's own frame
+                    frames = [*frames[:k], _brake_frame(f.t, 1), *frames[k:]]
+                    masked.append(t)
+                    break
+        return frames
+
+    run_closed_loop(make_rig(params, road), core, distance_m=800, observer=slots,
+                    frame_filter=brake)
+    assert len(masked) >= 4  # the cab controller's frames came every 100 ms
+    rel = slots.first_release_after(t_brake)
+    assert rel is not None and rel - masked[0] <= 0.1
+    reasons = [e.reason.value for e in core.supervisor.events if e.t >= t_brake - 0.01]
+    assert reasons[0] == "brake"
+    assert core.state.brake_switch.value == 0  # the state itself never showed the press
+
+
 def test_stale_inputs_disengage_within_100ms(params, road):
     core = make_core(road)
     slots = Slots()
