@@ -85,6 +85,29 @@ class ShiftRule:
     econ_reserve: float = 0.1  # an economic gear keeps this share of full load in reserve
 
 
+def pick_gears(rpm: np.ndarray, t_e: np.ndarray, full: np.ndarray, n_low_base: Any,
+               n_low_full: Any, reserve: float, n_min: float, n_max: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The economy rule's gear column and whether any gear delivers: ``rpm``, ``t_e``
+    (engine torque) and ``full`` (full load) have the gears on the last axis; the rule is
+    the highest gear in ``[n_min, n_max]`` with ``rpm >= n_low(load)`` that keeps
+    ``reserve`` of full load, else the lowest that delivers, else (infeasible) the
+    in-range gear with the least torque deficit. ``n_low_base`` / ``n_low_full`` may be
+    arrays that broadcast against ``rpm`` (a grid of rules: gateway.plan.shiftfit)."""
+    in_range = (rpm >= n_min) & (rpm <= n_max)
+    can = in_range & (t_e <= full)
+    load = np.clip(t_e / np.maximum(full, 1.0), 0.0, 1.0)
+    n_low = (n_low_full - n_low_base) * load
+    n_low += n_low_base  # in place: a grid of rules makes this the largest array
+    econ = (rpm >= n_low) & (can & (t_e <= full * (1.0 - reserve)))
+    n_g = rpm.shape[-1]
+    hi = n_g - 1 - np.argmax(econ[..., ::-1], axis=-1)  # highest economic gear column
+    lo = np.argmax(can, axis=-1)  # lowest gear column that delivers
+    feasible = can.any(axis=-1)
+    least = np.argmax(np.where(in_range, full - t_e, -np.inf), axis=-1)
+    return np.where(feasible, np.where(econ.any(axis=-1), hi, lo), least), feasible
+
+
 def geared_transitions(
     v0: np.ndarray, v1: np.ndarray, theta: np.ndarray, ds: float, *,
     ratios: np.ndarray, wheel_radius_m: float, mass_eq_kg: np.ndarray, mass_kg: float,
@@ -114,18 +137,9 @@ def geared_transitions(
     t_e = engine_torque(f_w * wheel_radius_m, rpm)
     full = full_load(rpm)
     dr = drag(rpm)
-    in_range = (rpm >= rule.n_min_rpm) & (rpm <= rule.n_max_rpm)
-    can = in_range & (t_e <= full)
-    load = np.clip(t_e / np.maximum(full, 1.0), 0.0, 1.0)
-    n_low = rule.n_low_base_rpm + (rule.n_low_full_rpm - rule.n_low_base_rpm) * load
-    econ = can & (rpm >= n_low) & (t_e <= full * (1.0 - rule.econ_reserve))
-    n_g = ratios.shape[0]
-    hi = n_g - 1 - np.argmax(econ[..., ::-1], axis=-1)  # highest economic gear column
-    lo = np.argmax(can, axis=-1)  # lowest gear column that delivers
-    feasible = can.any(axis=-1)
-    # infeasible: the in-range gear with the least torque deficit, at full load
-    least = np.argmax(np.where(in_range, full - t_e, -np.inf), axis=-1)
-    k = np.where(feasible, np.where(econ.any(axis=-1), hi, lo), least)[..., None]
+    k, feasible = pick_gears(rpm, t_e, full, rule.n_low_base_rpm, rule.n_low_full_rpm,
+                             rule.econ_reserve, rule.n_min_rpm, rule.n_max_rpm)
+    k = k[..., None]
     n_k = np.take_along_axis(rpm, k, -1)[..., 0]
     d_k = np.take_along_axis(dr, k, -1)[..., 0]
     t_k = np.take_along_axis(t_e, k, -1)[..., 0]

@@ -274,7 +274,7 @@ class Planner:
         if self.road_load is not None and self.road_load.fits == 0:
             self._fit_road_load(store, mass_kg)
         if self.shift is not None:
-            if self._shift_window is None and self._shift_s is None:  # the trip's first
+            if self._shift_s is None:  # the trip's first step: fit what there is now
                 self._take_shift_window(store)
             self._fit_shift()
         n_sampled = fs.futures.shape[0]

@@ -23,17 +23,14 @@ caches keep serving between moves.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from gateway.features import DS, I_A, I_S, I_T, I_V
-from gateway.plan.dp import ShiftRule
+from gateway.plan.dp import RPM_PER_RAD_S, ShiftRule, pick_gears
 from gateway.plan.pcc import PccVehicleModel
 from gateway.plan.store import History
-
-RPM_PER_RAD_S = 30.0 / math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,29 +108,21 @@ def gear_points(history: History, model: PccVehicleModel,
 
 
 def rule_gears(points: GearPoints, rule: ShiftRule) -> np.ndarray:
-    """(P,) the gear column ``rule`` picks at each point (``geared_transitions``' choice:
-    the highest economic gear, else the lowest that delivers, else the least short)."""
-    return _picks(points, np.array([rule.n_low_base_rpm]), np.array([rule.n_low_full_rpm]),
-                  rule.econ_reserve, rule.n_min_rpm, rule.n_max_rpm)[0, 0]
+    """(P,) the gear column ``rule`` picks at each point (the DP's own choice,
+    ``gateway.plan.dp.pick_gears``)."""
+    return pick_gears(points.rpm, points.torque_nm, points.full_nm, rule.n_low_base_rpm,
+                      rule.n_low_full_rpm, rule.econ_reserve, rule.n_min_rpm,
+                      rule.n_max_rpm)[0]
 
 
-def _picks(points: GearPoints, base: np.ndarray, full: np.ndarray, reserve: float,
-           n_min: float, n_max: float) -> np.ndarray:
-    """(B, F, P) the gear column every grid rule (``base`` x ``full``, one reserve) picks
-    at every point."""
-    rpm, t, fl = points.rpm, points.torque_nm, points.full_nm  # (P, G)
-    in_range = (rpm >= n_min) & (rpm <= n_max)
-    can = in_range & (t <= fl)
-    load = np.clip(t / np.maximum(fl, 1.0), 0.0, 1.0)
-    n_low = (base[:, None, None, None] * (1.0 - load)
-             + full[None, :, None, None] * load)  # (B, F, P, G)
-    econ = (rpm >= n_low) & can & (load <= 1.0 - reserve)
-    n_g = rpm.shape[1]
-    hi = n_g - 1 - np.argmax(econ[..., ::-1], axis=-1)
-    lo = np.argmax(can, axis=-1)  # (P,)
-    least = np.argmax(np.where(in_range, fl - t, -np.inf), axis=-1)
-    fallback = np.where(can.any(axis=-1), lo, least)
-    return np.where(econ.any(axis=-1), hi, fallback)
+def _grid_hits(points: GearPoints, base: np.ndarray, full: np.ndarray, reserve: float,
+               n_min: float, n_max: float) -> np.ndarray:
+    """(B, F) the points at which each rule of the grid ``base`` x ``full`` (one reserve)
+    picks the truck's gear."""
+    k, _ = pick_gears(points.rpm, points.torque_nm, points.full_nm,
+                      base[:, None, None, None], full[None, :, None, None], reserve,
+                      n_min, n_max)  # (B, F, P)
+    return np.sum(k == points.gear, axis=-1)
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,8 +149,8 @@ def fit_shift_rule(history: History, model: PccVehicleModel, rule: ShiftRule | N
     base = np.asarray(c.base_rpm, dtype=np.float64)
     full = np.asarray(c.full_rpm, dtype=np.float64)
     res = np.asarray(c.reserves, dtype=np.float64)
-    hits = np.stack([np.sum(_picks(pts, base, full, float(r), now.n_min_rpm, now.n_max_rpm)
-                            == pts.gear, axis=-1) for r in res], axis=-1)  # (B, F, R)
+    hits = np.stack([_grid_hits(pts, base, full, float(r), now.n_min_rpm, now.n_max_rpm)
+                     for r in res], axis=-1)  # (B, F, R)
     ordered = base[:, None, None] <= full[None, :, None]  # n_low does not fall with load
     hits = np.where(np.broadcast_to(ordered, hits.shape), hits, -1)
     best = int(hits.max())
