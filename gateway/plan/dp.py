@@ -344,10 +344,11 @@ class Rollout:
     terminal: np.ndarray  # (B,) terminal cost (0 unless the rollout reaches point N)
 
 
-def rollout(model: DrivelineModel, sol: DpSolution, v0: float, k0: int = 0,
-            n_steps: int | None = None) -> Rollout:
-    """Follow each batch member's policy from speed ``v0`` at point ``k0`` (the first
-    stage from the exact speed, then grid to grid) for ``n_steps`` stages."""
+def rollout_path(model: DrivelineModel, sol: DpSolution, v0: float, k0: int = 0,
+                 n_steps: int | None = None) -> np.ndarray:
+    """(B, steps) the grid index each batch member's policy reaches at every point from
+    speed ``v0`` at point ``k0`` (the first stage from the exact speed, then grid to grid):
+    :func:`rollout` without the transitions along the path (what speeds alone need)."""
     pb = sol.problem
     n = pb.theta.shape[0]
     vg = pb.v_grid
@@ -365,12 +366,23 @@ def rollout(model: DrivelineModel, sol: DpSolution, v0: float, k0: int = 0,
     for s in range(1, steps):
         idx = sol.policy[k0 + s - 1][rows, idx]
         path[:, s] = idx
-    v_end = vg[path]
+    return path
+
+
+def rollout(model: DrivelineModel, sol: DpSolution, v0: float, k0: int = 0,
+            n_steps: int | None = None) -> Rollout:
+    """Follow each batch member's policy from speed ``v0`` at point ``k0`` (the first
+    stage from the exact speed, then grid to grid) for ``n_steps`` stages."""
+    pb = sol.problem
+    path = rollout_path(model, sol, v0, k0, n_steps)
+    b, steps = path.shape
+    rows = np.arange(b)
+    v_end = pb.v_grid[path]
     v_start = np.concatenate([np.full((b, 1), float(v0)), v_end[:, :-1]], axis=1)
     th = np.broadcast_to(pb.theta[k0:k0 + steps][None, :], (b, steps))
     tr = model.transitions(v_start, v_end, th, pb.ds)
     pen = pb.penalty[path].sum(axis=1) + pb.accel_penalty * ((v_end - v_start) ** 2).sum(axis=1)
-    term = pb.terminal[rows, path[:, -1]] if k0 + steps == n else np.zeros(b)
+    term = pb.terminal[rows, path[:, -1]] if k0 + steps == pb.theta.shape[0] else np.zeros(b)
     return Rollout(v_end, tr.fuel_l, tr.dt_s, tr.torque_nm, tr.rpm, tr.gear, tr.feasible,
                    pen, term)
 

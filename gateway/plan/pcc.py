@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -265,11 +266,14 @@ class PccConfig:
 class MassModels:
     """A physics model at the mass the truck reports: ``get(mass_kg)`` is the base model
     with that mass (rounded to 100 kg, so that an estimate wandering by a few kilograms
-    does not rebuild it; the last one kept), the base model when no mass is given."""
+    does not rebuild it; the ``slots`` last ones kept, so that a caller asking for a few
+    masses in turn keeps their identities and caches), the base model when no mass is
+    given."""
 
-    def __init__(self, base: Any) -> None:
+    def __init__(self, base: Any, slots: int = 1) -> None:
         self.base = base
-        self._last: tuple[float, Any] | None = None
+        self.slots = max(int(slots), 1)
+        self._kept: OrderedDict[float, Any] = OrderedDict()
 
     def get(self, mass_kg: float | None) -> Any:
         if mass_kg is None or not math.isfinite(mass_kg) or not hasattr(self.base,
@@ -278,9 +282,14 @@ class MassModels:
         m = round(float(mass_kg) / 100.0) * 100.0
         if abs(m - float(self.base.mass_kg)) < 1.0:
             return self.base
-        if self._last is None or self._last[0] != m:
-            self._last = (m, self.base.with_mass(m))
-        return self._last[1]
+        model = self._kept.get(m)
+        if model is None:
+            model = self._kept[m] = self.base.with_mass(m)
+            while len(self._kept) > self.slots:
+                self._kept.popitem(last=False)
+        else:
+            self._kept.move_to_end(m)
+        return model
 
 
 def _segment_slopes(la: LookAhead) -> np.ndarray:

@@ -33,7 +33,7 @@ from gateway.plan.dp import (
     ShiftRule,
     StageCache,
     model_key,
-    rollout,
+    rollout_path,
     solve_dp,
 )
 from gateway.plan.pcc import MassModels, PccConfig, TimePrices, member_problem
@@ -62,6 +62,10 @@ class SeedConfig:
     # pass is 85-90 % of the seeds' time, and a solution is independent of the present
     # speed on the anchored grid
     solved_slots: int = 2
+    # also draw the seeds at these multiples of the mass the truck reports (the ECU's
+    # estimate is off by 8.5 % on average): the profiles a heavier or lighter truck
+    # should drive, for the model to rank; () = the reported mass only
+    mass_factors: tuple[float, ...] = ()
 
 
 def futures_from_speeds(v: np.ndarray, v0: float, theta: np.ndarray, ds: float
@@ -97,9 +101,9 @@ class PhysicsSeeds:
 
     def __init__(self, model: DrivelineModel, config: SeedConfig | None = None) -> None:
         self.model = model
-        self.models = MassModels(model)
         self.config = config or SeedConfig()
         c = self.config
+        self.models = MassModels(model, slots=1 + len(c.mass_factors))
         self.dp = c.dp if c.n_multipliers is None else replace(c.dp,
                                                                n_multipliers=c.n_multipliers)
         self.prices = TimePrices(self.dp.ds)
@@ -119,7 +123,7 @@ class PhysicsSeeds:
         if rule == getattr(self.model, "shift", rule):
             return False
         self.model = self.model.with_shift(rule)  # type: ignore[attr-defined]
-        self.models = MassModels(self.model)
+        self.models = MassModels(self.model, slots=1 + len(self.config.mass_factors))
         self._fitted = None
         return True
 
@@ -139,13 +143,25 @@ class PhysicsSeeds:
         """The flat-road price of time [L/s] at ``v_target`` in the seed model."""
         return self.prices.get(self.model_at(mass_kg), v_target)
 
+    def spread_models(self, mass_kg: float | None = None) -> list[DrivelineModel]:
+        """The models the seeds are drawn with: the one at ``mass_kg``
+        (:meth:`model_at`), then one per :attr:`SeedConfig.mass_factors` at that multiple
+        of its mass (none with a fitted road load: its mass is the trip's own)."""
+        base = self.model_at(mass_kg)
+        out = [base]
+        if self.road_load is None:
+            out += [self.models.get(f * float(base.mass_kg)) for f in self.config.mass_factors]
+        return out
+
     def _solution(self, v0: float, v_target: float, theta: np.ndarray,
-                  mass_kg: float | None) -> tuple[DrivelineModel, DpSolution]:
-        """(the model at ``mass_kg``, the members' DP on this look-ahead): reused when
-        already solved (the problem depends on the present speed only through its grid,
-        which is in the key)."""
+                  mass_kg: float | None, model: DrivelineModel | None = None
+                  ) -> tuple[DrivelineModel, DpSolution]:
+        """(the model at ``mass_kg`` or ``model``, the members' DP on this look-ahead):
+        reused when already solved (the problem depends on the present speed only through
+        its grid, which is in the key). The prices of time are the reported mass's."""
         c = self.config
-        model = self.model_at(mass_kg)
+        if model is None:
+            model = self.model_at(mass_kg)
         prices: tuple[float, ...] = ()
         if c.time_price_factors:
             lam = self.price(float(v_target), mass_kg)
@@ -163,7 +179,7 @@ class PhysicsSeeds:
         self.solved += 1
         if c.solved_slots > 0:
             self._solved[key] = sol
-            while len(self._solved) > c.solved_slots:
+            while len(self._solved) > c.solved_slots * (1 + len(c.mass_factors)):
                 self._solved.popitem(last=False)
         return model, sol
 
@@ -171,7 +187,16 @@ class PhysicsSeeds:
                 mass_kg: float | None = None) -> None:
         """Solve the DP of a coming look-ahead now (``v0``: the speed expected there),
         so that :meth:`futures` on it only rolls the solution out."""
-        self._solution(v0, v_target, np.asarray(theta, dtype=np.float64).reshape(-1), mass_kg)
+        th = np.asarray(theta, dtype=np.float64).reshape(-1)
+        for model in self.spread_models(mass_kg):
+            self._solution(v0, v_target, th, mass_kg, model)
+
+    def _speeds(self, model: DrivelineModel, v0: float, v_target: float, theta: np.ndarray,
+                mass_kg: float | None) -> np.ndarray:
+        """(members, l_f) the speeds of ``model``'s DP members from ``v0``."""
+        model, sol = self._solution(v0, v_target, theta, mass_kg, model)
+        return np.asarray(sol.problem.v_grid[rollout_path(model, sol, float(v0))],
+                          dtype=np.float64)
 
     def futures(self, v0: float, v_target: float, theta: np.ndarray,
                 v_limit: np.ndarray | None = None, mass_kg: float | None = None
@@ -181,9 +206,8 @@ class PhysicsSeeds:
         at ``mass_kg`` (the ECU's estimate) when given."""
         c = self.config
         theta = np.asarray(theta, dtype=np.float64).reshape(-1)
-        model, sol = self._solution(v0, v_target, theta, mass_kg)
-        ro = rollout(model, sol, float(v0))
-        v = np.asarray(ro.v, dtype=np.float64)
+        v = np.concatenate([self._speeds(m, v0, v_target, theta, mass_kg)
+                            for m in self.spread_models(mass_kg)])
         if v_limit is not None:
             v = np.minimum(v, np.asarray(v_limit, dtype=np.float64).reshape(1, -1))
         ok = np.all(np.isfinite(v), axis=1)

@@ -82,6 +82,11 @@ class PlannerConfig:
     # most limits.speed_window_mps - 0.3 (gateway.plan.pcc.WINDOW_MARGIN_MPS, the
     # oracle's margin too; PCC's own DP keeps 2.5)
     seed_under_mps: float = 2.5
+    # the physics seeds are also drawn at the reported mass x (1 -/+ this): the profiles
+    # of a lighter and a heavier truck (the ECU's estimate is off by 8.5 % on average);
+    # 0 = the reported mass only. 0.1: at K=1 NPC's cost 0.04 % below PCC's instead of
+    # level, at K=0 unchanged (docs/EVALUATION.md, "Seeds at three masses")
+    seed_mass_spread: float = 0.1
     # within the indifference band: "target" (the candidate nearest the target speed) or
     # "physics" (the cheapest by the physics seeds' spec-sheet model: a second opinion)
     band_tiebreak: str = "physics"
@@ -126,10 +131,11 @@ class PlannerConfig:
     # at K=0 0.15 % ahead of it, the instrument's family gap 0.58 -> 0.51 %
     # (docs/EVALUATION.md, "The truck's gear choice")
     shift_fit: bool = True
-    # candidates per anchor bound: x^2 sampled futures (plus the physics seeds). 16, not
-    # the paper's 20: chosen by the 25 ms planning budget (`npc bench plan`) at the same
-    # fuel as 20 in the full Table II (README, "planning step"; docs/EVALUATION.md)
-    x: int = 16
+    # candidates per anchor bound: x^2 sampled futures (plus the physics seeds). 15, not
+    # the paper's 20: chosen by the 25 ms planning budget (`npc bench plan`): 16 drove the
+    # full Table II to the same fuel as 20, and 15 with the seeds at three masses
+    # (seed_mass_spread) to the same as 16 (README, "planning step"; docs/EVALUATION.md)
+    x: int = 15
     v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
     # candidates go at most this far above the target [m/s]: the truck's downhill speed
     # control brakes with the retarder above set + 5 km/h (1.39 m/s), which wastes the
@@ -234,6 +240,8 @@ class GatewayConfig:
         _check(0 <= p.cruise_overspeed_mps <= 5, "planner.cruise_overspeed_mps", "0..5 m/s",
                p.cruise_overspeed_mps)
         _check(1 <= p.x <= 40, "planner.x", "1..40", p.x)
+        _check(0 <= p.seed_mass_spread <= 0.3, "planner.seed_mass_spread", "0..0.3",
+               p.seed_mass_spread)
         _check(0.5 <= p.seed_under_mps <= 5.0, "planner.seed_under_mps", "0.5..5 m/s",
                p.seed_under_mps)
         _check(10_000 <= p.pcc_mass_kg <= 60_000, "planner.pcc_mass_kg", "10000..60000 kg",

@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from gateway.features import DS, L_F
-from gateway.plan.dp import DpProblem, Transitions, rollout, solve_dp, speed_grid
+from gateway.plan.dp import (
+    DpProblem,
+    Transitions,
+    rollout,
+    rollout_path,
+    solve_dp,
+    speed_grid,
+)
 from gateway.plan.pcc import (
     GenericEngine,
     PccConfig,
@@ -91,6 +98,10 @@ def test_dp_matches_brute_force() -> None:
            + ro.penalty + ro.terminal)  # penalty: window + smoothness
     want = brute_force(model, pb, 10.3)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    # the path alone (what the physics seeds read) is the rollout's
+    np.testing.assert_array_equal(vg[rollout_path(model, sol, 10.3)], ro.v)
+    np.testing.assert_array_equal(vg[rollout_path(model, sol, 10.3, 1, 2)],
+                                  rollout(model, sol, 10.3, 1, 2).v)
 
 
 def test_speed_grid_contains_present_speed_and_window() -> None:
@@ -235,3 +246,20 @@ def test_bench_reports_percentiles() -> None:
     out = bench_pcc.run(parser.parse_args(["--steps", "3"]))
     assert out["steps"] == 3 and out["stages"] == L_F
     assert 0.0 < out["cpu_p50_ms"] <= out["cpu_p99_ms"] and out["p50_ms"] > 0.0
+
+
+def test_mass_models_keep_their_last_slots_and_identities() -> None:
+    from gateway.plan.pcc import MassModels
+
+    base = PccVehicleModel(mass_kg=30_000.0)
+    one = MassModels(base)
+    assert one.get(None) is base and one.get(30_020.0) is base  # rounded to 100 kg
+    a = one.get(24_000.0)
+    assert a.mass_kg == 24_000.0 and one.get(24_030.0) is a
+    one.get(36_000.0)
+    assert one.get(24_000.0) is not a  # one slot: rebuilt
+    three = MassModels(base, slots=2)
+    a, b = three.get(24_000.0), three.get(36_000.0)
+    assert three.get(24_000.0) is a and three.get(36_000.0) is b
+    three.get(40_000.0)  # evicts the least recently used (24 t)
+    assert three.get(36_000.0) is b and three.get(24_000.0) is not a

@@ -355,6 +355,50 @@ def test_the_solved_dps_kept_are_bounded():
     assert (none.solved, none.reused) == (2, 0)
 
 
+def test_seeds_drawn_at_a_spread_of_masses_hold_the_reported_masss_own():
+    """``SeedConfig.mass_factors``: the seeds of a lighter and a heavier truck join the
+    reported mass's, which stay first and unchanged; a prepared spread is reused whole."""
+    from gateway.plan.seeds import SeedConfig
+
+    th = crest()
+    own = PhysicsSeeds(MODEL).futures(21.0, 22.0, th, mass_kg=30_000.0)
+    spread = PhysicsSeeds(MODEL, SeedConfig(mass_factors=(0.8, 1.2)))
+    both = spread.futures(21.0, 22.0, th, mass_kg=30_000.0)
+    assert both.shape[0] > own.shape[0]
+    np.testing.assert_array_equal(both[:own.shape[0]], own)  # dedupe keeps the first
+    heavy = PhysicsSeeds(MODEL).futures(21.0, 22.0, th, mass_kg=36_000.0)
+    v = both[:, :, 0].astype(np.float64)
+    # every heavy truck's seed is one of them, or within the dedupe tolerance of one
+    for row in heavy[:, :, 0].astype(np.float64):
+        assert np.min(np.max(np.abs(v - row), axis=1)) <= 0.02 + 1e-6
+    assert [m.mass_kg for m in spread.spread_models(30_000.0)] == [30_000.0, 24_000.0,
+                                                                 36_000.0]
+    assert spread.solved == 3
+    spread.prepare(22.0, 22.0, -th, mass_kg=30_000.0)
+    assert spread.solved == 6
+    prepared = spread.futures(22.0, 22.0, -th, mass_kg=30_000.0)
+    assert (spread.solved, spread.reused) == (6, 3)
+    fresh = PhysicsSeeds(MODEL, SeedConfig(mass_factors=(0.8, 1.2))).futures(
+        22.0, 22.0, -th, mass_kg=30_000.0)
+    np.testing.assert_array_equal(prepared, fresh)
+    # the spread's models are kept, not rebuilt: their DP stages stay cached
+    assert spread.spread_models(30_000.0)[2] is spread.spread_models(30_000.0)[2]
+
+
+def test_the_mass_spread_is_configured_and_checked():
+    cfg = load_config(None, {"planner.seed_mass_spread": 0.1})
+    assert cfg.planner.seed_mass_spread == 0.1
+    with pytest.raises(ConfigError, match="seed_mass_spread"):
+        load_config(None, {"planner.seed_mass_spread": 0.5})
+    from gateway.service.core import planner_from_config
+
+    planner = planner_from_config(cfg, PhysicsTestDoublePredictor(), None)
+    assert planner.seeds is not None and planner.seeds.config.mass_factors == (0.9, 1.1)
+    plain = planner_from_config(load_config(None, {"planner.seed_mass_spread": 0.0}),
+                                PhysicsTestDoublePredictor(), None)
+    assert plain.seeds is not None and plain.seeds.config.mass_factors == ()
+
+
 def test_the_planner_prepares_the_next_step_with_the_same_plan():
     st = filled_store()
     route = _route()

@@ -178,11 +178,13 @@ def test_foreign_controller_takes_the_engine(params, road):
     core = make_core(road)
     slots = Slots()
     rig = make_rig(params, road)
-    t_foreign = 20.0
+    t_on = 20.0
     counter = iter(range(10**6))
+    shifting: list[tuple[float, bool]] = []
 
     def foreign(t, frames):
-        if t_foreign <= t < t_foreign + 1.0:  # SA 0x2A asks for speed control, priority 0
+        shifting.append((t, bool(rig.state.shifting)))
+        if t_on <= t < t_on + 3.0:  # SA 0x2A asks for speed control, priority 0
             arb, data = encode_tsc1(Tsc1Command(OverrideMode.SPEED_CONTROL, speed_rpm=1100.0,
                                                 priority=0), next(counter) % 8, 0x2A)
             rig.receive(t, arb, data)
@@ -190,7 +192,12 @@ def test_foreign_controller_takes_the_engine(params, road):
         return frames
 
     run_closed_loop(rig, core, distance_m=800, observer=slots, frame_filter=foreign)
-    rel = slots.first_release_after(t_foreign)
+    # while the AMT shifts, EEC1 names the transmission as the controlling device (SPN
+    # 1483): the foreign controller shows from the first tick with no shift for 0.1 s
+    t_foreign = next(t for t, _ in shifting if t >= t_on and not any(
+        sh for u, sh in shifting if t <= u <= t + 0.1))
+    assert t_foreign < t_on + 2.0
+    rel = slots.first_release_after(t_on)
     assert rel is not None and rel - t_foreign <= 0.1
     ev = [e for e in core.supervisor.events if e.t >= t_foreign]
     assert ev[0].reason.value == "foreign_controller" and "0x2A" in ev[0].detail
