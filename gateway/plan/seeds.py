@@ -103,7 +103,7 @@ class PhysicsSeeds:
         self.model = model
         self.config = config or SeedConfig()
         c = self.config
-        self.models = MassModels(model, slots=1 + len(c.mass_factors))
+        self.models = self._mass_models(model)
         self.dp = c.dp if c.n_multipliers is None else replace(c.dp,
                                                                n_multipliers=c.n_multipliers)
         self.prices = TimePrices(self.dp.ds)
@@ -116,6 +116,10 @@ class PhysicsSeeds:
         self.solved = 0  # backward passes run
         self.reused = 0  # look-aheads whose solution was already there (prepared)
 
+    def _mass_models(self, model: DrivelineModel) -> MassModels:
+        """``model`` at the reported mass and at each spread mass, one slot each."""
+        return MassModels(model, slots=1 + len(self.config.mass_factors))
+
     def set_shift(self, rule: ShiftRule) -> bool:
         """Draw the seeds with ``rule`` as the model's shift rule from now on (one fitted
         to the truck's gear choice: gateway.plan.shiftfit); True when that changed the
@@ -123,7 +127,7 @@ class PhysicsSeeds:
         if rule == getattr(self.model, "shift", rule):
             return False
         self.model = self.model.with_shift(rule)  # type: ignore[attr-defined]
-        self.models = MassModels(self.model, slots=1 + len(self.config.mass_factors))
+        self.models = self._mass_models(self.model)
         self._fitted = None
         return True
 

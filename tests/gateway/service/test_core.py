@@ -17,7 +17,7 @@ from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
 from gateway.plan.testing import PhysicsTestDoublePredictor
 from gateway.service.config import load_config
 from gateway.service.core import GatewayCore, quantize, to_ns
-from replay.eval.closed_loop import route_from_road, run_closed_loop
+from replay.eval.closed_loop import TICK_S, route_from_road, run_closed_loop
 from replay.truck.cruise import CruiseController
 from replay.truck.ecus.nodes import CAB_SA, Frame
 from replay.truck.rig import RigConfig, TruckRig
@@ -194,8 +194,9 @@ def test_foreign_controller_takes_the_engine(params, road):
     run_closed_loop(rig, core, distance_m=800, observer=slots, frame_filter=foreign)
     # while the AMT shifts, EEC1 names the transmission as the controlling device (SPN
     # 1483): the foreign controller shows from the first tick with no shift for 0.1 s
-    t_foreign = next(t for t, _ in shifting if t >= t_on and not any(
-        sh for u, sh in shifting if t <= u <= t + 0.1))
+    ticks = round(0.1 / TICK_S)
+    t_foreign = next(t for k, (t, _) in enumerate(shifting) if t >= t_on
+                     and not any(sh for _, sh in shifting[k:k + ticks + 1]))
     assert t_foreign < t_on + 2.0
     rel = slots.first_release_after(t_on)
     assert rel is not None and rel - t_foreign <= 0.1
