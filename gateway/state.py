@@ -43,6 +43,10 @@ class VehicleState:
     # or EBC1 SPN 1121 = 1; set by the gateway core): a press stays seen for the
     # supervisor's brake_hold_s even if a later frame says released before it looks
     brake_pressed_t: float = float("-inf")
+    # TSC1 (PGN 0) to the engine asking for an override (SPN 695 not 00): the bus time of
+    # each source address's latest such frame (set by the gateway core); a frame from that
+    # address with mode 00 ends its control and removes it (at most 256 entries)
+    tsc1_override_t: dict[int, float] = field(default_factory=dict)
     cruise_active: Value = field(default_factory=Value)  # SPN 595: 0 off, 1 active
     cruise_set_speed_mps: Value = field(default_factory=Value)  # SPN 86 converted to m/s
     # LFE1

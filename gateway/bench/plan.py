@@ -10,7 +10,11 @@ refreshes) on a look-ahead 50 m on from the last, after the previous step prepar
 (``Planner.prepare``: with ``--seeds`` their DP is solved while the truck drives to the
 point, ``prepare_p50_ms``); ``cold_p50_ms``/``cold_p99_ms`` are the same steps with
 nothing prepared (a first step, or one after the target or the mass changed);
-``refresh_ms`` is one step that also re-selects the sample primitives.
+``refresh_ms`` is one step that also re-selects the sample primitives. onnxruntime
+runs with ``--threads`` intra-op threads; with ``--gateway`` the default is the
+gateway's ``planner.predictor_threads`` (1: its planner process leaves the other core
+to the 10 ms TSC1 sender), so the figures are the deployed planner's (``threads`` in
+the output says which).
 """
 
 from __future__ import annotations
@@ -51,7 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(e.g. planner.arrival=\"cruise\"); repeatable")
     parser.add_argument("--iterations", type=int, default=200, help="timed steps")
     parser.add_argument("--warmup", type=int, default=10, help="untimed steps first")
-    parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="onnxruntime intra-op threads (default: with --gateway the "
+                             "gateway's planner.predictor_threads, what its planner process "
+                             "runs with; otherwise 2)")
     parser.add_argument("--naive-iterations", type=int, default=30,
                         help="timed steps of the unsplit model (for speedup_vs_naive)")
 
@@ -62,7 +69,7 @@ def _model_dir(args: argparse.Namespace) -> Any:
     return args.model or default_model_dir()
 
 
-def _predictor(args: argparse.Namespace) -> tuple[Any, str]:
+def _predictor(args: argparse.Namespace, threads: int) -> tuple[Any, str]:
     from gateway.plan.testing import PhysicsTestDoublePredictor
 
     if args.test_double:
@@ -76,7 +83,7 @@ def _predictor(args: argparse.Namespace) -> tuple[Any, str]:
     model_dir = _model_dir(args)
     if args.model is None and not (model_dir / "step.onnx").is_file():
         return PhysicsTestDoublePredictor(), "test-double"
-    pred = load_predictor(model_dir, threads=args.threads)  # ModelError when unusable
+    pred = load_predictor(model_dir, threads=threads)  # ModelError when unusable
     info = getattr(pred, "info", None)
     kind = getattr(info, "kind", "model")
     version = getattr(info, "version", "")
@@ -100,7 +107,6 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         raise ConfigError("bench plan: --candidates and --iterations must be >= 1, "
                           "--warmup >= 0")
     x = max(1, round(math.sqrt(args.candidates)))
-    predictor, name = _predictor(args)
     store = PrimitiveStore()
     hist = synthetic_history(store.capacity)
     for k, row in enumerate(hist):
@@ -119,6 +125,12 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
                                             **dict(parse_override(o) for o in overrides)})
     elif overrides:
         raise ConfigError("bench plan: --set needs --gateway (the gateway's planner)")
+    threads = args.threads
+    if threads is None:
+        threads = gateway_config.planner.predictor_threads if gateway_config is not None else 2
+    if threads < 1:
+        raise ConfigError(f"bench plan: --threads must be >= 1, got {threads}")
+    predictor, name = _predictor(args, threads)
 
     def build(pred: Any, seeds: Any) -> Any:
         if gateway_config is not None:
@@ -184,6 +196,7 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
                                                else "")) if gateway_config is not None
         else "bare (paper's cost)" + (", physics seeds" if seeds is not None else ""),
         "candidates": x * x,
+        "threads": threads,
         "seeds": planner.plan(0.0, store, v_now, s_now=s_now).n_candidates - x * x,
         "iterations": args.iterations,
         "p50_ms": _percentile(ms, 50),
@@ -212,7 +225,7 @@ def run(args: argparse.Namespace) -> dict[str, float | int | str]:
         # the baseline: the whole unsplit model on every candidate, same inputs, same run
         from gateway.plan.predict import load_predictor
 
-        naive = load_predictor(_model_dir(args), threads=args.threads, naive=True)
+        naive = load_predictor(_model_dir(args), threads=threads, naive=True)
         naive_planner = build(naive, seeds)
         naive_planner.plan(0.0, store, v_now, s_now=s_now)
         naive_ms, _ = _time_steps(naive_planner, store, v_now, s_now, args.naive_iterations,

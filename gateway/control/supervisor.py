@@ -16,7 +16,10 @@ parking brake, accelerator pushed past the plan (pedal above ``pedal_override_pc
 with driver's demand torque above our request + margin, or pedal above
 ``pedal_hard_pct``), cruise control not active (or unknown), EEC1 or CCVS1 older than
 their stale timeouts (ages from ``Value.t``), another device controlling the engine
-(EEC1 SPN 1483 not ours, not the engine's, not 0xFE/0xFF), no plan yet / plan failed /
+(EEC1 SPN 1483 not ours, not the engine's, not 0xFE/0xFF; or a TSC1 override request
+to the engine from an address neither ours nor cooperative within
+``foreign_tsc1_s``, seen within a frame even while SPN 1483 names the shifting
+transmission), no plan yet / plan failed /
 plan older than ``plan_timeout_s`` / plan with NaN, a NaN or missing request, the
 vehicle speed outside the window around the target; from the signals a controller on a
 real truck must respect: the service brake from EBC1 as well as CCVS1 (EBS brake switch
@@ -126,13 +129,18 @@ class SupervisorConfig:
     ebc1_stale_s: float = 0.3  # EBC1 every 100 ms: older values are not used
     erc1_stale_s: float = 0.3  # ERC1 every 100 ms
     etc1_stale_s: float = 0.1  # ETC1 every 10 ms
+    # a TSC1 override request to the engine from an address neither ours nor cooperative
+    # counts as a foreign controller for this long after its latest frame (a controller
+    # sends every 10 ms; engines drop a silent requester after a vendor timeout, one
+    # documents 90 ms), or until that address sends mode 00 [s]
+    foreign_tsc1_s: float = 0.1
     events_kept: int = 10_000
 
     def __post_init__(self) -> None:
         if self.release_frames < 1:
             raise ValueError("release_frames must be >= 1 (at least one mode-00 frame)")
         if not (self.eec1_stale_s > 0 and self.ccvs1_stale_s > 0 and self.plan_timeout_s > 0
-                and self.reengage_after_s >= 0):
+                and self.reengage_after_s >= 0 and self.foreign_tsc1_s >= 0):
             raise ValueError(f"invalid SupervisorConfig timeouts: {self}")
 
     @staticmethod
@@ -241,6 +249,8 @@ class Supervisor:
         if ctrl is not None and int(ctrl) not in (self.own_sa, c.engine_sa, *c.cooperative_sas,
                                                   *NO_ADDRESS):
             out.append((Reason.FOREIGN_CONTROLLER, f"SA 0x{int(ctrl):02X}"))
+        elif (sa := self._foreign_tsc1(t, state)) is not None:
+            out.append((Reason.FOREIGN_CONTROLLER, f"TSC1 from SA 0x{sa:02X}"))
         out.extend(self._brake_system(t, state))
         plan = self._plan
         if self._plan_error is not None:
@@ -264,6 +274,16 @@ class Supervisor:
             if not (lo <= v <= hi):
                 out.append((Reason.SPEED_WINDOW, f"v {v:.2f} outside [{lo:.2f}, {hi:.2f}]"))
         return out
+
+    def _foreign_tsc1(self, t: float, state: VehicleState) -> int | None:
+        """An address other than ours and the cooperative ones whose TSC1 override
+        request to the engine is at most ``foreign_tsc1_s`` old at ``t``: seen on the bus
+        within a frame, whatever EEC1 SPN 1483 names (the transmission, while it shifts)."""
+        since = t - self.config.foreign_tsc1_s
+        for sa, t_sa in state.tsc1_override_t.items():
+            if t_sa >= since and sa != self.own_sa and sa not in self.config.cooperative_sas:
+                return sa
+        return None
 
     def _brake_system(self, t: float, state: VehicleState) -> list[tuple[Reason, str]]:
         """ABS active, retarder / engine brake at work, red stop lamp."""

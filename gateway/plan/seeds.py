@@ -85,15 +85,26 @@ def futures_from_speeds(v: np.ndarray, v0: float, theta: np.ndarray, ds: float
 
 def dedupe(v: np.ndarray, tol: float) -> np.ndarray:
     """Indices of the rows of ``v`` (n, l_f) kept: each differs from every earlier kept
-    row by more than ``tol`` somewhere (first occurrence kept, order preserved)."""
-    if v.shape[0] == 0:
+    row by more than ``tol`` somewhere (first occurrence kept, order preserved).
+
+    Exact repeats go first (one dictionary pass): a row equal to an earlier one is
+    within ``tol`` of whatever that one was kept or dropped for, so it is never kept.
+    The seeds are grid paths and most repeats are exact (the three masses' DPs share
+    their grid), so the pairwise comparison runs on the distinct rows only."""
+    n = v.shape[0]
+    if n == 0:
         return np.zeros(0, dtype=np.int64)
-    dist = np.max(np.abs(v[:, None, :] - v[None, :, :]), axis=-1)  # (n, n)
+    first: dict[bytes, int] = {}
+    for i, row in enumerate(np.ascontiguousarray(v, dtype=np.float64)):
+        first.setdefault(row.tobytes(), i)
+    idx = np.fromiter(first.values(), dtype=np.int64, count=len(first))
+    u = v[idx]
+    far = np.any(np.abs(u[:, None, :] - u[None, :, :]) > tol, axis=-1).tolist()  # (k, k)
     kept: list[int] = []
-    for i in range(v.shape[0]):
-        if not kept or bool(np.all(dist[i, kept] > tol)):
+    for i, row in enumerate(far):
+        if all(row[j] for j in kept):
             kept.append(i)
-    return np.array(kept, dtype=np.int64)
+    return idx[kept]
 
 
 class PhysicsSeeds:

@@ -131,11 +131,12 @@ class PlannerConfig:
     # at K=0 0.15 % ahead of it, the instrument's family gap 0.58 -> 0.51 %
     # (docs/EVALUATION.md, "The truck's gear choice")
     shift_fit: bool = True
-    # candidates per anchor bound: x^2 sampled futures (plus the physics seeds). 15, not
-    # the paper's 20: chosen by the 25 ms planning budget (`npc bench plan`): 16 drove the
-    # full Table II to the same fuel as 20, and 15 with the seeds at three masses
-    # (seed_mass_spread) to the same as 16 (README, "planning step"; docs/EVALUATION.md)
-    x: int = 15
+    # candidates per anchor bound: x^2 sampled futures (plus the physics seeds, ~50). 10,
+    # not the paper's 20: chosen by the 25 ms planning budget as the planner process runs
+    # it (`npc bench plan --gateway`, one onnxruntime thread: p99 18-20 ms against 33-38
+    # at 15); with the seeds at three masses the full Table II drives to the same fuel at
+    # 10, 12 and 15 (docs/EVALUATION.md, "The planning step as the gateway runs it")
+    x: int = 10
     v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
     # candidates go at most this far above the target [m/s]: the truck's downhill speed
     # control brakes with the retarder above set + 5 km/h (1.39 m/s), which wastes the

@@ -55,6 +55,7 @@ from gateway.features import DS, L_H
 from gateway.j1939 import pgns
 from gateway.j1939.address_claim import CLAIM_WAIT_S, AddressClaimer, Name
 from gateway.j1939.decode import DecodedMessage, FrameDecoder
+from gateway.j1939.ids import GLOBAL_ADDRESS
 from gateway.j1939.trust import TrustConfig
 from gateway.j1939.tsc1 import Tsc1Counter, encode_tsc1
 from gateway.j1939.tsc1_types import OverrideMode, Tsc1Command
@@ -201,6 +202,8 @@ class CoreCounts:
     plan_restarts: int = 0  # plans started from the measured speed: it left the band
     address_changes: int = 0
     tsc1_withheld: int = 0  # TSC1 frames not sent: address not held or claim wait running
+    # TSC1 override requests to the engine from an address neither ours nor cooperative
+    tsc1_foreign: int = 0
     shift_holds: int = 0  # send slots with the controller held for a gear shift
     history_restarts: int = 0  # plans made from the valid run since the newest gap
 
@@ -435,11 +438,27 @@ class GatewayCore:
                 or (dm.pgn == pgns.EBC1 and st.ebs_brake_switch.value == 1
                     and st.ebs_brake_switch.t == t):
             st.brake_pressed_t = t  # this frame said pressed (supervisor.brake_hold_s)
+        if dm.pgn == pgns.TSC1 and dm.da in (self.supervisor.config.engine_sa, GLOBAL_ADDRESS):
+            self._on_tsc1(t, dm.sa, data)
         if dm.pgn == pgns.VDHR and self.tracker is None and self._odometer_start is not None:
             self._place_on_route()
         for prim in self.accumulator.update(t, self.state):
             self._on_primitive(t, prim)
         return dm
+
+    def _on_tsc1(self, t: float, sa: int, data: bytes) -> None:
+        """A TSC1 to the engine from ``sa``: an override request (SPN 695 not 00) marks the
+        address as controlling at ``t`` (``VehicleState.tsc1_override_t``, which the
+        supervisor reads), mode 00 ends its control. Counted when from an address that is
+        neither ours nor a cooperative one (the transmission's)."""
+        controlling = self.state.tsc1_override_t
+        if data[0] & 0x3 == OverrideMode.NO_OVERRIDE:
+            controlling.pop(sa, None)
+            return
+        controlling[sa] = t
+        sup = self.supervisor
+        if sa != sup.own_sa and sa not in sup.config.cooperative_sas:
+            self.counts.tsc1_foreign += 1
 
     def on_error_frame(self, t: float) -> None:
         """A CAN error frame: counted by the decoder and the bus-health supervision."""
@@ -755,6 +774,7 @@ class GatewayCore:
             "address_changes": self.counts.address_changes,
             "last_address_change": self.last_address_change,
             "tsc1_withheld": self.counts.tsc1_withheld,
+            "tsc1_foreign": self.counts.tsc1_foreign,
             "shift_holds": self.counts.shift_holds,
             **self.bus_health.status(),
             "decoder_rejected": self.decoder.counts.rejected_total(),

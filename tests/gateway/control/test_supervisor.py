@@ -216,6 +216,52 @@ def test_eec1_stale_boundary(age, reason):
     disengage_check(sup, t, s, cmd(), reason)
 
 
+@pytest.mark.parametrize(("sa", "age", "reason"), [
+    (0x0B, 0.0, Reason.FOREIGN_CONTROLLER),  # the brake controller's address (tsc1.log)
+    (0x0B, 0.1, Reason.FOREIGN_CONTROLLER),  # foreign_tsc1_s after its latest frame
+    (0x0B, 0.1001, None),  # silent past foreign_tsc1_s: the engine dropped it
+    (OWN, 0.0, None),  # ours
+    (0x03, 0.0, None),  # the transmission: cooperative (shifts)
+    (0x00, 0.0, Reason.FOREIGN_CONTROLLER),  # "from the engine" to itself: not ours
+])
+def test_foreign_tsc1_boundary(sa, age, reason):
+    """A TSC1 override request to the engine from an address neither ours nor
+    cooperative disengages within its frame, for foreign_tsc1_s after the latest one."""
+    sup, t = engaged()
+    s = fresh_state(t)
+    s.tsc1_override_t[sa] = t - age
+    disengage_check(sup, t, s, cmd(), reason)
+    if reason is not None:
+        assert sup.events[-2].detail == f"TSC1 from SA 0x{sa:02X}"
+
+
+def test_foreign_tsc1_seen_while_eec1_names_the_shifting_transmission():
+    """EEC1 SPN 1483 names the transmission while the AMT shifts (cooperative, no
+    disengage): a foreign TSC1 in that time is still seen, from its first frame."""
+    sup, t = engaged()
+    s = fresh_state(t, ctrl=0x03)
+    assert sup.conditions(t, s, cmd()) == []
+    s.tsc1_override_t[0x2A] = t
+    assert sup.conditions(t, s, cmd()) == [(Reason.FOREIGN_CONTROLLER, "TSC1 from SA 0x2A")]
+
+
+def test_foreign_tsc1_after_our_address_moved():
+    """After a lost address claim "us" is the address held now: the old one's TSC1
+    (the peer's) is foreign, the new one's is ours."""
+    sup, t = engaged()
+    sup.own_sa = 0x80
+    s = fresh_state(t, ctrl=0x80)
+    s.tsc1_override_t[0x80] = t
+    assert sup.conditions(t, s, cmd()) == []
+    s.tsc1_override_t[OWN] = t
+    assert sup.conditions(t, s, cmd()) == [(Reason.FOREIGN_CONTROLLER, "TSC1 from SA 0x27")]
+
+
+def test_foreign_tsc1_config_check():
+    with pytest.raises(ValueError, match="timeouts"):
+        SupervisorConfig(foreign_tsc1_s=-0.01)
+
+
 @pytest.mark.parametrize(("age", "reason"), [(0.25, None), (0.2501, Reason.CCVS1_STALE)])
 def test_ccvs1_stale_boundary(age, reason):
     sup, t = engaged()
@@ -306,7 +352,7 @@ EVENTS = ("none",) * 150 + (
     "brake_toggle", "brake_na", "pedal_hard", "pedal_soft", "pedal_off", "cruise_toggle",
     "foreign_toggle", "eec1_burst", "ccvs1_burst", "plan_error", "plan_nan", "plan_good",
     "cmd_nan", "cmd_none", "cmd_release", "mode_speed", "mode_limit", "mode_torque",
-    "speed_change", "eec1_late",
+    "speed_change", "eec1_late", "tsc1_on", "tsc1_end", "tsc1_silent",
 )
 SPEEDS = (22.0, 22.5, 21.0, 18.99, 19.0, 25.0, 25.01, 26.0)
 STEP = st.tuples(st.sampled_from(EVENTS), st.floats(-150.0, 150.0),
@@ -326,6 +372,9 @@ class _World:
         self.pedal, self.cruise, self.ctrl, self.v = 0.0, 1, OWN, 22.0
         self.mode, self.cmd_kind = OverrideMode.TORQUE_CONTROL, "ok"
         self.eec1_drop = self.ccvs1_drop = 0
+        # a foreign TSC1 sender (SA 0x2A): "on" sends every step, "end" sent mode 00
+        # (its entry gone), "silent" stopped without it (its entry ages)
+        self.tsc1 = "off"
 
     def apply(self, ev: str, tq: float, vi: int, t: float) -> None:
         """One event of the stream at ``t``."""
@@ -361,6 +410,8 @@ class _World:
                          "mode_torque": OverrideMode.TORQUE_CONTROL}[ev]
         elif ev == "speed_change":
             self.v = SPEEDS[vi]
+        elif ev in ("tsc1_on", "tsc1_end", "tsc1_silent"):
+            self.tsc1 = ev[5:]
 
     def broadcast(self, vs: VehicleState, k: int, t: float, ev: str) -> None:
         """Step ``k``'s frames into ``vs``: EEC1 every step (unless dropped or late),
@@ -386,6 +437,10 @@ class _World:
                 vs.clutch_switch = Value(0, t)
                 vs.cruise_active = Value(self.cruise, t)
         vs.accel_pedal_pct = Value(self.pedal, t)
+        if self.tsc1 == "on":
+            vs.tsc1_override_t[0x2A] = t
+        elif self.tsc1 == "end":
+            vs.tsc1_override_t.pop(0x2A, None)
 
     def command(self, tq: float) -> Tsc1Command | None:
         """The controller's command of this step (NaN, none, release or in the mode)."""
@@ -415,6 +470,7 @@ def _disengage_condition(w: _World, vs: VehicleState, command: Tsc1Command | Non
         or t - w.last_eec1 > cfg.eec1_stale_s
         or t - w.last_ccvs1 > cfg.ccvs1_stale_s
         or vs.controlling_sa.value not in (OWN, 0x00, 0xFE, 0xFF, None)
+        or t - vs.tsc1_override_t.get(0x2A, -math.inf) <= cfg.foreign_tsc1_s
         or not w.plan_ok or t - w.plan_t > cfg.plan_timeout_s
         or command is None or command.mode is OverrideMode.NO_OVERRIDE
         or not w.sup._cmd_finite(command)

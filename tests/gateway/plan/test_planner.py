@@ -159,15 +159,23 @@ def test_bench_plan_can_time_the_gateways_own_planner_and_its_settings():
     gw = run(parser.parse_args([*base, "--gateway"]))
     assert gw["planner"] == "gateway configuration" and int(gw["seeds"]) >= 3
     assert gw["candidates"] == 36 and gw["prepare_p50_ms"] > 0  # its seeds are prepared
+    # the deployed planner process's onnxruntime threads (planner.predictor_threads)
+    assert gw["threads"] == 1
+    two = run(parser.parse_args([*base, "--gateway", "--set", "planner.predictor_threads=2"]))
+    assert two["threads"] == 2
+    assert run(parser.parse_args([*base, "--gateway", "--threads", "3"]))["threads"] == 3
     cruise = run(parser.parse_args([*base, "--gateway", "--set", 'planner.arrival="cruise"',
                                     "--set", "planner.arrival_price=1"]))
     assert "planner.arrival" in str(cruise["planner"]) and cruise["p50_ms"] > 0
     bare = run(parser.parse_args(base))
     assert str(bare["planner"]).startswith("bare") and bare["seeds"] == 0
+    assert bare["threads"] == 2  # the bare planner: both cores, as before
     from gateway.errors import ConfigError
 
     with pytest.raises(ConfigError, match="--gateway"):
         run(parser.parse_args([*base, "--set", "planner.x=4"]))
+    with pytest.raises(ConfigError, match="--threads"):
+        run(parser.parse_args([*base, "--threads", "0"]))
     with pytest.raises(ConfigError, match=r"planner\.arrival"):
         run(parser.parse_args([*base, "--gateway", "--set", 'planner.arrival="soon"']))
 

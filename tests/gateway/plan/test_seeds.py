@@ -46,6 +46,27 @@ def test_dedupe_keeps_the_first_of_near_identical_profiles():
     assert dedupe(v, 0.0).tolist() == [0, 1, 2, 3]
 
 
+def _greedy(v: np.ndarray, tol: float) -> list[int]:
+    """The definition: keep a row when it is farther than tol from every kept one."""
+    kept: list[int] = []
+    for i in range(v.shape[0]):
+        if all(np.max(np.abs(v[i] - v[j])) > tol for j in kept):
+            kept.append(i)
+    return kept
+
+
+def test_dedupe_is_the_greedy_definition_with_exact_repeats_and_near_ones():
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        n = int(rng.integers(1, 30))
+        v = np.round(rng.normal(22.0, 0.03, (n, 4)), 2)  # steps of 0.01: ties at tol
+        rep = rng.integers(0, n, n // 2)
+        v[rep] = v[rng.integers(0, n, rep.size)]  # exact repeats of other rows
+        for tol in (0.0, 0.01, 0.02, 0.05):
+            assert dedupe(v, tol).tolist() == _greedy(v, tol)
+    assert dedupe(np.zeros((0, 4)), 0.02).tolist() == []
+
+
 def test_seeds_are_distinct_physical_profiles_from_the_present_speed():
     seeds = PhysicsSeeds(MODEL).futures(21.0, 22.0, crest())
     n = seeds.shape[0]

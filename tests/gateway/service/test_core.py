@@ -174,34 +174,40 @@ def test_stale_inputs_disengage_within_100ms(params, road):
     assert slots.engaged_frames_after(t_cut + 3.0) > 100  # re-engaged when traffic returned
 
 
-def test_foreign_controller_takes_the_engine(params, road):
+@pytest.mark.parametrize("during_shift", [False, True], ids=["cruising", "shifting"])
+def test_foreign_controller_takes_the_engine(params, road, during_shift):
+    """A foreign TSC1 (SA 0x2A asks for speed control at priority 0) hands control back
+    from its first frame: it is seen on the bus, so also while a gear shift makes EEC1
+    SPN 1483 name the transmission (for about a second)."""
     core = make_core(road)
     slots = Slots()
     rig = make_rig(params, road)
-    t_on = 20.0
+    start: list[float] = []
     counter = iter(range(10**6))
-    shifting: list[tuple[float, bool]] = []
+    sent = 0
 
     def foreign(t, frames):
-        shifting.append((t, bool(rig.state.shifting)))
-        if t_on <= t < t_on + 3.0:  # SA 0x2A asks for speed control, priority 0
+        nonlocal sent
+        if not start and t >= 20.0 and (bool(rig.state.shifting) or not during_shift):
+            start.append(t)
+        if start and start[0] <= t < start[0] + 3.0:
             arb, data = encode_tsc1(Tsc1Command(OverrideMode.SPEED_CONTROL, speed_rpm=1100.0,
                                                 priority=0), next(counter) % 8, 0x2A)
             rig.receive(t, arb, data)
             frames = [*frames, Frame(t, arb, data)]
+            sent += 1
         return frames
 
-    run_closed_loop(rig, core, distance_m=800, observer=slots, frame_filter=foreign)
-    # while the AMT shifts, EEC1 names the transmission as the controlling device (SPN
-    # 1483): the foreign controller shows from the first tick with no shift for 0.1 s
-    ticks = round(0.1 / TICK_S)
-    t_foreign = next(t for k, (t, _) in enumerate(shifting) if t >= t_on
-                     and not any(sh for _, sh in shifting[k:k + ticks + 1]))
-    assert t_foreign < t_on + 2.0
+    run_closed_loop(rig, core, distance_m=900, observer=slots, frame_filter=foreign)
+    assert start, "no gear shift after 20 s"
+    t_on = start[0]
+    assert slots.engaged_frames_after(t_on - 1.0) - slots.engaged_frames_after(t_on) > 50
     rel = slots.first_release_after(t_on)
-    assert rel is not None and rel - t_foreign <= 0.1
-    ev = [e for e in core.supervisor.events if e.t >= t_foreign]
-    assert ev[0].reason.value == "foreign_controller" and "0x2A" in ev[0].detail
+    assert rel is not None and rel - t_on <= 2 * TICK_S + 1e-9
+    ev = [e for e in core.supervisor.events if e.t >= t_on]
+    assert ev[0].reason.value == "foreign_controller"
+    assert ev[0].detail == "TSC1 from SA 0x2A"
+    assert core.counts.tsc1_foreign == sent and core.status(t_on)["tsc1_foreign"] == sent
 
 
 def test_shutdown_hands_control_back(params, road):

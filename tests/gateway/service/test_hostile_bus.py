@@ -191,3 +191,51 @@ def test_virtual_truck_broadcasts_the_brake_and_world_messages(params, road):
     assert s.battery_voltage_v.value == pytest.approx(27.6) and s.intake_manifold_kpa.value > 90
     assert s.output_shaft_rpm.value > 0 and s.input_shaft_rpm.value > 500
     assert slots.engaged_after(5.0) > 1000
+
+
+def _replay_log(name: str) -> tuple[GatewayCore, list[float], list[float]]:
+    """``name`` from ../shared/data/j1939-logs through the core's receive path: the core,
+    the bus times at which the supervisor saw a foreign TSC1 (checked at every TSC1
+    frame) and those of the TSC1 override requests from SA 0x0B (read from the log)."""
+    from gateway.service.config import load_config
+    from gateway.service.logs import read_log
+    from tests.conftest import shared_path
+
+    path = shared_path("j1939-logs", name)
+    core = GatewayCore(load_config(None, {}))
+    t0: float | None = None
+    seen: list[float] = []
+    injected: list[float] = []
+    for m in read_log(path):
+        t0 = m.timestamp if t0 is None else t0
+        t = m.timestamp - t0
+        core.on_frame(t, m.arbitration_id, bytes(m.data), m.is_extended_id)
+        if m.is_extended_id and (m.arbitration_id >> 16) & 0x3FF == 0:
+            if m.arbitration_id & 0xFF == 0x0B and m.data[0] & 0x3:
+                injected.append(core.state.t)
+            if core.supervisor._foreign_tsc1(core.state.t, core.state) is not None:
+                seen.append(core.state.t)
+    return core, seen, injected
+
+
+def test_foreign_tsc1_in_the_real_injection_log():
+    """tsc1.log (a real truck, TSC1 injected from SA 0x0B in speed control): every
+    injected frame is a foreign override request, seen at the first of them; the
+    transmission's own TSC1 (0x03, speed/torque limit during shifts) is not."""
+    core, seen, injected = _replay_log("tsc1.log")
+    assert core.counts.tsc1_foreign == len(injected) == 923
+    assert set(core.state.tsc1_override_t) <= {0x03, 0x0B}
+    assert seen[0] == injected[0]  # from the first injected frame
+    assert set(injected) <= set(seen)  # and at every one after it
+    detail = [d for r, d in core.supervisor.conditions(seen[-1], core.state, None)
+              if r.value == "foreign_controller"]
+    assert detail == ["TSC1 from SA 0x0B"]
+
+
+@pytest.mark.parametrize("name", ["normal.log", "dos_1ms.log"])
+def test_no_foreign_tsc1_in_normal_driving_or_the_id0_flood(name):
+    """normal.log: only the transmission sends TSC1 (cooperative); dos_1ms.log: the
+    identifier-0 flood is TSC1 from SA 0x00 with override mode 00 (no request)."""
+    core, seen, injected = _replay_log(name)
+    assert core.counts.tsc1_foreign == 0 and seen == [] and injected == []
+    assert set(core.state.tsc1_override_t) <= {0x03}
