@@ -249,7 +249,7 @@ class Supervisor:
         if ctrl is not None and int(ctrl) not in (self.own_sa, c.engine_sa, *c.cooperative_sas,
                                                   *NO_ADDRESS):
             out.append((Reason.FOREIGN_CONTROLLER, f"SA 0x{int(ctrl):02X}"))
-        elif (sa := self._foreign_tsc1(t, state)) is not None:
+        elif (sa := self.foreign_tsc1(t, state)) is not None:
             out.append((Reason.FOREIGN_CONTROLLER, f"TSC1 from SA 0x{sa:02X}"))
         out.extend(self._brake_system(t, state))
         plan = self._plan
@@ -275,13 +275,18 @@ class Supervisor:
                 out.append((Reason.SPEED_WINDOW, f"v {v:.2f} outside [{lo:.2f}, {hi:.2f}]"))
         return out
 
-    def _foreign_tsc1(self, t: float, state: VehicleState) -> int | None:
-        """An address other than ours and the cooperative ones whose TSC1 override
-        request to the engine is at most ``foreign_tsc1_s`` old at ``t``: seen on the bus
-        within a frame, whatever EEC1 SPN 1483 names (the transmission, while it shifts)."""
+    def is_foreign(self, sa: int) -> bool:
+        """``sa`` is neither the address we hold now nor a cooperative one (a TSC1 from
+        it to the engine is another controller's)."""
+        return sa != self.own_sa and sa not in self.config.cooperative_sas
+
+    def foreign_tsc1(self, t: float, state: VehicleState) -> int | None:
+        """A foreign address (:meth:`is_foreign`) whose TSC1 override request to the
+        engine is at most ``foreign_tsc1_s`` old at ``t``: seen on the bus within a frame,
+        whatever EEC1 SPN 1483 names (the transmission, while it shifts)."""
         since = t - self.config.foreign_tsc1_s
         for sa, t_sa in state.tsc1_override_t.items():
-            if t_sa >= since and sa != self.own_sa and sa not in self.config.cooperative_sas:
+            if t_sa >= since and self.is_foreign(sa):
                 return sa
         return None
 

@@ -456,8 +456,7 @@ class GatewayCore:
             controlling.pop(sa, None)
             return
         controlling[sa] = t
-        sup = self.supervisor
-        if sa != sup.own_sa and sa not in sup.config.cooperative_sas:
+        if self.supervisor.is_foreign(sa):
             self.counts.tsc1_foreign += 1
 
     def on_error_frame(self, t: float) -> None:

@@ -213,7 +213,7 @@ def _replay_log(name: str) -> tuple[GatewayCore, list[float], list[float]]:
         if m.is_extended_id and (m.arbitration_id >> 16) & 0x3FF == 0:
             if m.arbitration_id & 0xFF == 0x0B and m.data[0] & 0x3:
                 injected.append(core.state.t)
-            if core.supervisor._foreign_tsc1(core.state.t, core.state) is not None:
+            if core.supervisor.foreign_tsc1(core.state.t, core.state) is not None:
                 seen.append(core.state.t)
     return core, seen, injected
 
