@@ -240,8 +240,7 @@ class StageCache:
                     theta: np.ndarray, ds: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """fuel, duration, feasible (K, nV, nD) of the moves ``i -> nxt[i, d]``."""
-        base = (id(model), *model_key(model), float(ds), vg.shape[0], float(vg[0]),
-                float(vg[-1]), nxt.shape[1])
+        base = (id(model), *model_key(model), float(ds), vg.tobytes(), nxt.shape[1])
         keys = [(*base, float(t)) for t in theta]
         missing = sorted({i for i, k in enumerate(keys) if k not in self._d},
                          key=lambda i: i)
@@ -298,8 +297,7 @@ def solve_dp(model: DrivelineModel, pb: DpProblem, chunk: int = 64,
     vg = pb.v_grid
     b = pb.a.shape[0]
     nv = vg.shape[0]
-    step = float(vg[1] - vg[0]) if nv > 1 else 1.0
-    reach = max(1, math.ceil(pb.max_dv / step))
+    reach = max(1, math.ceil(pb.max_dv / grid_step(vg)))
     offsets = np.arange(-reach, reach + 1)
     j = pb.terminal.astype(np.float64).copy()  # (B, nV) at point N
     policy = np.zeros((max(n - 1, 0), b, nv), dtype=np.int32)
@@ -388,12 +386,15 @@ def rollout(model: DrivelineModel, sol: DpSolution, v0: float, k0: int = 0,
 
 
 def speed_grid(lo: float, hi: float, v0: float, n: int, floor: float = 5.0,
-               anchor: float | None = None) -> np.ndarray:
+               anchor: float | None = None, edges: bool = False) -> np.ndarray:
     """About ``n`` speeds at the window's spacing, aligned so that ``v0`` is a grid point
     (holding the present speed is a move like any other: no drift from rounding the
     start onto the grid), covering the window and, if outside it, ``v0``. With
     ``anchor`` the grid goes through ``anchor`` instead (the same grid step after step,
-    whatever the present speed: what a :class:`StageCache` needs)."""
+    whatever the present speed: what a :class:`StageCache` needs). ``edges``: ``lo`` and
+    ``hi`` are grid speeds too (inserted where the spacing misses them), so that a plan
+    can ride the window's edge itself (a descent at the top of the window, a crest at
+    its floor) instead of the grid speed inside it, up to one spacing short."""
     a = v0 if anchor is None else float(anchor)
     step = (hi - lo) / max(n - 1, 1)
     lo2 = max(floor, min(lo, v0))
@@ -405,4 +406,21 @@ def speed_grid(lo: float, hi: float, v0: float, n: int, floor: float = 5.0,
         k_lo = math.floor((lo2 - a) / step + 1e-9)
         k_hi = math.ceil((hi2 - a) / step - 1e-9)
     g = a + step * np.arange(k_lo, k_hi + 1, dtype=np.float64)
-    return g[g >= floor - 1e-9] if (g >= floor - 1e-9).sum() >= 2 else g
+    g = g[g >= floor - 1e-9] if (g >= floor - 1e-9).sum() >= 2 else g
+    if edges:
+        add = [x for x in (float(lo), float(hi))
+               if g[0] < x < g[-1] and float(np.min(np.abs(g - x))) > 1e-6]
+        if add:
+            g = np.sort(np.concatenate([g, add]))
+    return g
+
+
+def grid_step(vg: np.ndarray) -> float:
+    """The regular spacing of a :func:`speed_grid` (the largest gap: inserted edges only
+    split a gap in two), which sets how many grid moves a stage's ``max_dv`` spans."""
+    if vg.shape[0] < 2:
+        return 1.0
+    d = np.diff(vg)
+    widest = float(d.max())
+    # a uniform grid keeps its first gap (bit for bit what it always used)
+    return float(d[0]) if float(d.min()) > 0.75 * widest else widest

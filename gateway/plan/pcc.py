@@ -244,6 +244,10 @@ class PccConfig:
     cost: str = "paper"
     time_price_l_per_s: float | None = None
     max_dv: float = 0.8  # largest speed change per 50 m stage considered [m/s]
+    # the window's edges are grid speeds too (dp.speed_grid ``edges``): plans may ride the
+    # top of the window down a descent and its floor over a crest exactly, not up to a
+    # grid spacing inside (the physics seeds; PCC's own DP keeps the plain grid)
+    grid_edges: bool = False
     l_f: int = L_F
     ds: float = DS
 
@@ -377,7 +381,8 @@ class PccPlanner(PhysicsPlanner):
         cfg = PccConfig(w1=float(p.w_fuel), w2=float(p.w_speed), cost=str(p.cost),
                         under_mps=max(under, 0.1),
                         v_min=float(lim.min_speed_mps) + 0.2,
-                        v_max=float(lim.max_speed_mps) - 0.2)
+                        v_max=float(lim.max_speed_mps) - 0.2,
+                        grid_edges=bool(p.pcc_grid_edges))
         return PccPlanner(model or PccVehicleModel(), route, config=cfg,
                           v_target=float(p.target_speed_mps))
 
@@ -456,7 +461,7 @@ def _grid(model: DrivelineModel, cfg: PccConfig, v0: float, v_target: float,
     target, valued at ``terminal_g_per_kwh`` (no credit for ending faster: that would
     buy speed at the end of every receding horizon)."""
     lo, hi = cfg.window(v_target)
-    vg = speed_grid(lo, hi, v0, cfg.n_speeds, anchor=anchor)
+    vg = speed_grid(lo, hi, v0, cfg.n_speeds, anchor=anchor, edges=cfg.grid_edges)
     pen = cfg.under_penalty_per_mps * np.maximum(lo - vg, 0.0) \
         + cfg.under_penalty_per_mps * np.maximum(vg - hi, 0.0)
     term = np.zeros(vg.shape[0])

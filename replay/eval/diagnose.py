@@ -431,9 +431,9 @@ def bound_config(config: Any, n_speeds: int = BOUND_SPEEDS,
                  margin_mps: float = BOUND_MARGIN_MPS) -> Any:
     """The family gap's DP (``gateway.plan.pcc.PccConfig``): the drivable speed window
     (``margin_mps`` inside the supervisor's ``limits.speed_window_mps`` below the target,
-    ``planner.over_mps`` above it, inside the absolute limits) on a fine grid, with no
-    smoothness penalty and long moves: its plan bounds what any family of drivable
-    candidates could reach."""
+    ``planner.over_mps`` above it, inside the absolute limits) on a fine grid that holds
+    the window's edges, with no smoothness penalty and long moves: its plan bounds what
+    any family of drivable candidates could reach."""
     from gateway.plan.pcc import PccConfig
 
     p, lim = config.planner, config.limits
@@ -441,7 +441,7 @@ def bound_config(config: Any, n_speeds: int = BOUND_SPEEDS,
     return PccConfig(w1=p.w_fuel, w2=p.w_speed, accel_penalty=0.0,
                      under_mps=under, over_mps=float(p.over_mps),
                      v_min=float(lim.min_speed_mps), v_max=float(lim.max_speed_mps),
-                     n_speeds=n_speeds, n_multipliers=32, max_dv=1.5)
+                     n_speeds=n_speeds, n_multipliers=32, max_dv=1.5, grid_edges=True)
 
 
 def run_road(spec: DiagnoseSpec) -> list[dict[str, Any]]:

@@ -112,6 +112,47 @@ def test_speed_grid_contains_present_speed_and_window() -> None:
         assert np.all(np.diff(g) > 0)
 
 
+@pytest.mark.parametrize("v0", [17.3, 21.1, 22.0, 26.0])
+def test_speed_grid_with_edges_holds_them_and_keeps_its_spacing(v0) -> None:
+    from gateway.plan.dp import grid_step
+
+    lo, hi, a = 19.61, 23.41, 22.11  # the target's window: edges off the target's grid
+    plain = speed_grid(lo, hi, v0, 41, anchor=a)
+    g = speed_grid(lo, hi, v0, 41, anchor=a, edges=True)
+    for x in (lo, hi):
+        assert np.min(np.abs(g - x)) < 1e-12
+    assert np.all(np.diff(g) > 0)
+    assert set(plain.tolist()) <= set(g.tolist()) and g.size == plain.size + 2
+    assert grid_step(g) == pytest.approx(grid_step(plain))
+    # edges splitting the lowest gaps (the floor a hair above a grid speed)
+    low = speed_grid(19.6, 23.4, 21.303, 41, edges=True)
+    assert np.diff(low)[:2].min() < 0.1 * grid_step(low)
+    assert grid_step(low) == pytest.approx(3.8 / 40)
+    assert grid_step(plain) == float(plain[1] - plain[0])  # uniform: its first gap
+    # edges already on the grid are not repeated
+    on = speed_grid(19.6, 23.4, 22.0, 39, anchor=22.0)  # spacing 0.1 through both
+    assert speed_grid(19.6, 23.4, 22.0, 39, anchor=22.0, edges=True).size == on.size
+
+
+def test_stage_cache_keeps_grids_with_the_same_ends_apart() -> None:
+    """Two grids with the same size and ends but another speed inside (an inserted edge
+    moves the speeds between) must not share stage transitions."""
+    from gateway.plan.dp import StageCache
+
+    vg1 = np.linspace(20.0, 24.0, 41)
+    vg2 = vg1.copy()
+    vg2[20] += 0.03
+    offsets = np.arange(-3, 4)
+    nxt = np.clip(np.arange(41)[:, None] + offsets[None, :], 0, 40)
+    th = np.array([0.01, -0.02])
+    cache = StageCache()
+    for vg in (vg1, vg2):
+        fuel, _, _ = cache.transitions(MODEL, vg, nxt, th, DS)
+        want = MODEL.transitions(vg[None, :, None], vg[nxt][None], th[:, None, None], DS)
+        np.testing.assert_array_equal(fuel, want.fuel_l)
+    assert cache.misses == 4 and cache.hits == 0
+
+
 # --- the planner's behaviour -------------------------------------------------------------------
 
 
@@ -227,6 +268,11 @@ def test_build_planner_from_gateway_config() -> None:
     assert 20.0 - lo < cfg.limits.speed_window_mps  # inside the supervisor's window
     own = build_planner(cfg, None, PccVehicleModel(mass_kg=31_000.0))
     assert own.model.mass_kg == 31_000.0
+    # the baseline's DP keeps the plain grid unless told (planner.pcc_grid_edges)
+    assert pl.config.grid_edges is False
+    edged = build_planner(replace(cfg, planner=replace(cfg.planner, pcc_grid_edges=True)),
+                          _tracker())
+    assert edged.config.grid_edges is True
 
 
 def test_invalid_model_rejected() -> None:

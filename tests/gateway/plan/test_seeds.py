@@ -558,3 +558,49 @@ def test_the_physics_feedforward_gives_the_plan_the_seed_models_torque():
                 {"planner.feedforward": "physics", "planner.physics_seeds": False}):
         with pytest.raises(ConfigError, match="feedforward"):
             load_config(None, bad)
+
+
+def _descent(n: int = L_F) -> np.ndarray:
+    """Slopes [rad]: 600 m flat, then a 3 % descent (a loaded truck gains speed coasting)."""
+    th = np.full(n, -0.03)
+    th[:12] = 0.0
+    return th
+
+
+@pytest.mark.parametrize("v_target", [21.11, 22.0, 23.61])
+def test_seeds_ride_the_top_of_the_window_down_a_descent(v_target):
+    """With the window's edges on the grid a seed rides the descent at the top of the
+    window itself; the plain grid stops a spacing inside it (the target's grid through
+    v_t misses v_t + over_mps unless over_mps is a multiple of the spacing)."""
+    from gateway.plan.seeds import SeedConfig
+
+    th = _descent()
+    cfg = PccConfig(cost="time")
+    top = min(v_target + cfg.over_mps, cfg.v_max)
+    edged = PhysicsSeeds(MODEL, SeedConfig(dp=cfg, grid_edges=True)).futures(
+        v_target, v_target, th)
+    plain = PhysicsSeeds(MODEL, SeedConfig(dp=cfg)).futures(v_target, v_target, th)
+    assert float(np.max(edged[:, :, 0])) == pytest.approx(top, abs=1e-4)
+    assert float(np.max(edged[:, :, 0])) <= top + 1e-4  # never above it
+    gap = top - float(np.max(plain[:, :, 0]))
+    assert gap > 1e-3  # the plain grid cannot reach it at these targets
+    # the edged seeds ride it for a while, not only touch it
+    assert int(np.sum(np.abs(edged[:, :, 0] - top) < 1e-4, axis=1).max()) >= 10
+
+
+def test_the_gateway_draws_seeds_on_a_grid_with_the_window_edges_when_told_to():
+    from gateway.plan.pcc import _grid
+    from gateway.service.core import planner_from_config
+
+    assert load_config(None, {}).planner.seed_grid_edges is False  # measured, not shipped
+
+    for value in (True, False):
+        cfg = load_config(None, {"planner.seed_grid_edges": value})
+        seeds = planner_from_config(cfg, PhysicsTestDoublePredictor(), None).seeds
+        assert seeds is not None and seeds.config.grid_edges is value
+        assert seeds.dp.grid_edges is value
+        vt = 21.11
+        lo, hi = seeds.dp.window(vt)
+        vg = _grid(seeds.model, seeds.dp, vt, vt, anchor=vt)[0]
+        on_grid = [bool(np.min(np.abs(vg - x)) < 1e-9) for x in (lo, hi)]
+        assert on_grid == [value, value]
