@@ -66,11 +66,6 @@ class SeedConfig:
     # estimate is off by 8.5 % on average): the profiles a heavier or lighter truck
     # should drive, for the model to rank; () = the reported mass only
     mass_factors: tuple[float, ...] = ()
-    # the seed DP's grid holds the window's edges (PccConfig.grid_edges): a seed can ride
-    # a descent at the top of the window and a crest at its floor, where the plain grid
-    # stops up to a spacing (0.1 m/s) inside. A narrower 3 km family gap, not a better
-    # trip (docs/EVALUATION.md, "The window's edges on the seeds' grid"), so off
-    grid_edges: bool = False
 
 
 def futures_from_speeds(v: np.ndarray, v0: float, theta: np.ndarray, ds: float
@@ -120,8 +115,8 @@ class PhysicsSeeds:
         self.config = config or SeedConfig()
         c = self.config
         self.models = self._mass_models(model)
-        dp = c.dp if c.n_multipliers is None else replace(c.dp, n_multipliers=c.n_multipliers)
-        self.dp = replace(dp, grid_edges=c.grid_edges)
+        self.dp = c.dp if c.n_multipliers is None else replace(c.dp,
+                                                               n_multipliers=c.n_multipliers)
         self.prices = TimePrices(self.dp.ds)
         self.cache = StageCache() if self.config.cache_stages else None
         self._solved: OrderedDict[tuple[Any, ...], DpSolution] = OrderedDict()

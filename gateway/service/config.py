@@ -87,12 +87,12 @@ class PlannerConfig:
     # 0 = the reported mass only. 0.1: at K=1 NPC's cost 0.04 % below PCC's instead of
     # level, at K=0 unchanged (docs/EVALUATION.md, "Seeds at three masses")
     seed_mass_spread: float = 0.1
-    # the physics seeds' DP holds the window's edges as grid speeds (target + over_mps,
-    # target - seed_under_mps): seeds ride a descent at the top of the window and a crest
-    # at its floor instead of up to a grid spacing inside. Off: the instrument's family gap
-    # 0.49 -> 0.42 %, but the trip's fuel level (K=1 +0.03 -> 0.00 %, K=0 +0.10 -> +0.08 %
-    # against PCC) at an eighth more hand-backs (docs/EVALUATION.md, "The window's edges
-    # on the seeds' grid")
+    # the physics seeds' DP holds the window's edges as grid speeds (PccConfig.grid_edges:
+    # target + over_mps, target - seed_under_mps): seeds ride a descent at the top of the
+    # window and a crest at its floor instead of up to a grid spacing inside. Off: the
+    # instrument's family gap 0.49 -> 0.42 %, but the trip's fuel level (K=1 +0.03 ->
+    # 0.00 %, K=0 +0.10 -> +0.08 % against PCC) at an eighth more hand-backs
+    # (docs/EVALUATION.md, "The window's edges on the seeds' grid")
     seed_grid_edges: bool = False
     # the same for the PCC baseline's own DP (npc run --planner pcc, Table II's pcc):
     # off, so that the baseline is the one every table measured

@@ -238,12 +238,12 @@ def planner_from_config(config: GatewayConfig, predictor: Predictor,
         from gateway.plan.seeds import PhysicsSeeds, SeedConfig
 
         model = PccVehicleModel(mass_kg=float(p.pcc_mass_kg))
-        dp = PccPlanner.from_gateway_config(config, None, model,
-                                            under_mps=float(p.seed_under_mps)).config
+        dp = replace(PccPlanner.from_gateway_config(config, None, model,
+                                                    under_mps=float(p.seed_under_mps)).config,
+                     grid_edges=bool(p.seed_grid_edges))
         spread = float(p.seed_mass_spread)
         seeds = PhysicsSeeds(model, SeedConfig(
-            dp=dp, mass_factors=(1.0 - spread, 1.0 + spread) if spread > 0.0 else (),
-            grid_edges=bool(p.seed_grid_edges)))
+            dp=dp, mass_factors=(1.0 - spread, 1.0 + spread) if spread > 0.0 else ()))
         terminal_mass = model.mass_kg  # the seeds end where their DP lets them
         c_ke = model.fuel_per_joule_l(dp.terminal_g_per_kwh)
     return Planner(predictor, tracker, config=PlanStepConfig(v_target=p.target_speed_mps,

@@ -577,11 +577,10 @@ def test_seeds_ride_the_top_of_the_window_down_a_descent(v_target):
     th = _descent()
     cfg = PccConfig(cost="time")
     top = min(v_target + cfg.over_mps, cfg.v_max)
-    edged = PhysicsSeeds(MODEL, SeedConfig(dp=cfg, grid_edges=True)).futures(
+    edged = PhysicsSeeds(MODEL, SeedConfig(dp=replace(cfg, grid_edges=True))).futures(
         v_target, v_target, th)
     plain = PhysicsSeeds(MODEL, SeedConfig(dp=cfg)).futures(v_target, v_target, th)
     assert float(np.max(edged[:, :, 0])) == pytest.approx(top, abs=1e-4)
-    assert float(np.max(edged[:, :, 0])) <= top + 1e-4  # never above it
     gap = top - float(np.max(plain[:, :, 0]))
     assert gap > 1e-3  # the plain grid cannot reach it at these targets
     # the edged seeds ride it for a while, not only touch it
@@ -589,7 +588,7 @@ def test_seeds_ride_the_top_of_the_window_down_a_descent(v_target):
 
 
 def test_the_gateway_draws_seeds_on_a_grid_with_the_window_edges_when_told_to():
-    from gateway.plan.pcc import _grid
+    from gateway.plan.pcc import member_problem
     from gateway.service.core import planner_from_config
 
     assert load_config(None, {}).planner.seed_grid_edges is False  # measured, not shipped
@@ -597,10 +596,9 @@ def test_the_gateway_draws_seeds_on_a_grid_with_the_window_edges_when_told_to():
     for value in (True, False):
         cfg = load_config(None, {"planner.seed_grid_edges": value})
         seeds = planner_from_config(cfg, PhysicsTestDoublePredictor(), None).seeds
-        assert seeds is not None and seeds.config.grid_edges is value
-        assert seeds.dp.grid_edges is value
+        assert seeds is not None and seeds.dp.grid_edges is value
         vt = 21.11
         lo, hi = seeds.dp.window(vt)
-        vg = _grid(seeds.model, seeds.dp, vt, vt, anchor=vt)[0]
+        vg = member_problem(seeds.model, seeds.dp, np.zeros(L_F), vt, vt, anchored=True)[2].v_grid
         on_grid = [bool(np.min(np.abs(vg - x)) < 1e-9) for x in (lo, hi)]
         assert on_grid == [value, value]
