@@ -248,6 +248,11 @@ class PccConfig:
     # top of the window down a descent and its floor over a crest exactly, not up to a
     # grid spacing inside (the physics seeds; PCC's own DP keeps the plain grid)
     grid_edges: bool = False
+    # the DP's look-ahead beyond the plan's l_f points [m] (the route is known): it solves
+    # over l_f + tail_m / ds stages and the plan is the first l_f of them, so the speed
+    # the plan ends with is priced by what the road after it makes of it (the terminal
+    # value moves to the tail's end); 0 = the plan's own horizon
+    tail_m: float = 0.0
     l_f: int = L_F
     ds: float = DS
 
@@ -258,6 +263,13 @@ class PccConfig:
             raise ValueError(f"invalid PccConfig: {self}")
         if self.cost not in ("paper", "time"):
             raise ValueError(f"PccConfig.cost must be 'paper' or 'time', got {self.cost!r}")
+        if not self.tail_m >= 0.0:
+            raise ValueError(f"PccConfig.tail_m must be >= 0, got {self.tail_m}")
+
+    @property
+    def n_points(self) -> int:
+        """Stages the DP solves: the plan's l_f and the tail beyond it."""
+        return self.l_f + round(self.tail_m / self.ds)
 
     def window(self, v_target: float) -> tuple[float, float]:
         lo = max(self.v_min, v_target - self.under_mps)
@@ -382,7 +394,7 @@ class PccPlanner(PhysicsPlanner):
                         under_mps=max(under, 0.1),
                         v_min=float(lim.min_speed_mps) + 0.2,
                         v_max=float(lim.max_speed_mps) - 0.2,
-                        grid_edges=bool(p.pcc_grid_edges))
+                        grid_edges=bool(p.pcc_grid_edges), tail_m=float(p.tail_m))
         return PccPlanner(model or PccVehicleModel(), route, config=cfg,
                           v_target=float(p.target_speed_mps))
 
@@ -395,17 +407,32 @@ class PccPlanner(PhysicsPlanner):
         if la is None:
             if self.route is None:
                 raise PlanningError("PCC: no route and no look-ahead given")
-            la = self.route.lookahead(float(s_now))
+            la = self.route.lookahead(float(s_now), self.config.n_points)
+        la = la.head(self.config.n_points)
         if la.state not in (RouteState.ON_ROUTE, RouteState.NEAR_END):
             raise PlanningError(f"PCC: vehicle is off the route ({la.state.value})")
         theta = _segment_slopes(la)
-        if theta.shape[0] != self.config.l_f or not np.all(np.isfinite(theta)):
-            raise PlanningError("PCC: look-ahead has the wrong length or NaN")
         cfg = self.config
+        # a look-ahead without the tail (a request drawn for the plan alone): the plan's
+        # own horizon
+        if theta.shape[0] not in (cfg.l_f, cfg.n_points) or not np.all(np.isfinite(theta)):
+            raise PlanningError(f"PCC: look-ahead has {theta.shape[0]} points (expected "
+                                f"{cfg.l_f} or {cfg.n_points}) or NaN")
         if cfg.cost == "time" and cfg.time_price_l_per_s is None:
             cfg = replace(cfg, time_price_l_per_s=self.prices.get(self.model, vt))
-        return plan_pcc(self.model, cfg, theta, float(v_now), vt, t=float(t),
+        plan = plan_pcc(self.model, cfg, theta, float(v_now), vt, t=float(t),
                         s_start=float(s_now), extra_info={"route_state": la.state.value})
+        return head_plan(plan, cfg.l_f)
+
+
+def head_plan(plan: Plan, n: int) -> Plan:
+    """The plan's first ``n`` end points (a DP solved over a tail beyond them; its cost
+    stays the whole horizon's, ``info["horizon_points"]`` says how long that was)."""
+    if plan.s.shape[0] <= n:
+        return plan
+    return replace(plan, s=plan.s[:n].copy(), v=plan.v[:n].copy(), T=plan.T[:n].copy(),
+                   S=plan.S[:n].copy(), f=plan.f[:n].copy(),
+                   info={**plan.info, "horizon_points": int(plan.s.shape[0])})
 
 
 def multipliers(n: int) -> np.ndarray:

@@ -334,6 +334,7 @@ class RulePccPlanner(PhysicsPlanner):
             if self.route is None:
                 raise PlanningError("pcc_rule: no route and no look-ahead given")
             la = self.route.lookahead(s)
+        la = la.head(self.config.l_f)
         if la.state not in (RouteState.ON_ROUTE, RouteState.NEAR_END):
             raise PlanningError(f"pcc_rule: vehicle is off the route ({la.state.value})")
         dz = np.diff(np.asarray(la.z, dtype=np.float64))

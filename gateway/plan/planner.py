@@ -261,6 +261,7 @@ class Planner:
             if self.route is None:
                 raise PlanningError("no route and no look-ahead given")
             la = self.route.lookahead(s_now)
+        la = la.head(L_F)  # a request drawn longer for a DP planner's tail
         if la.state is RouteState.NEAR_END and not self.config.allow_partial_lookahead:
             raise PlanningError("look-ahead runs past the end of the route")
         if la.state not in (RouteState.ON_ROUTE, RouteState.NEAR_END):
@@ -391,7 +392,8 @@ class Planner:
         if not (np.isfinite(v_target) and np.isfinite(v_next)):
             return False
         self._fit_shift()  # before the DP, so that it solves the model the step will use
-        self.seeds.prepare(float(v_next), float(v_target), lookahead.theta, mass_kg)
+        self.seeds.prepare(float(v_next), float(v_target), lookahead.head(L_F).theta,
+                           mass_kg)
         return True
 
     def physics_predictions(self, futures: np.ndarray, v0: float, mass_kg: float | None

@@ -149,6 +149,18 @@ class LookAhead:
     def complete(self) -> bool:
         return self.n_on_route == self.theta.shape[0]
 
+    def head(self, n: int) -> LookAhead:
+        """The first ``n`` end points: what a planner that plans over ``n`` uses of a
+        look-ahead drawn longer for another's tail (itself when it is no longer)."""
+        if n >= self.theta.shape[0]:
+            return self
+        n_on = min(self.n_on_route, n)
+        state = self.state
+        if state in (RouteState.ON_ROUTE, RouteState.NEAR_END):
+            state = RouteState.ON_ROUTE if n_on == n else RouteState.NEAR_END
+        return LookAhead(state, self.s_route, self.s[:n + 1], self.z[:n + 1],
+                         self.theta[:n], self.v_limit[:n], n_on)
+
 
 class RouteTracker:
     """Where the vehicle is on a route, from the accumulator's trip distance."""

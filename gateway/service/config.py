@@ -97,6 +97,14 @@ class PlannerConfig:
     # the same for the PCC baseline's own DP (npc run --planner pcc, Table II's pcc):
     # off, so that the baseline is the one every table measured
     pcc_grid_edges: bool = False
+    # the PCC planner's DP (npc run --planner pcc; Table II's pcc and pcc_truth) looks
+    # this far beyond the plan's 3 km [m] (the route is known; planning requests carry
+    # the longer look-ahead): it solves over the whole of it and drives the first 3 km,
+    # so the speed it ends them with is worth what the road after them makes of it, not
+    # the kinetic energy below the target alone. NPC plans on the 3 km alone. 0 = the
+    # 3 km look-ahead. Off: with the true physics a 3 km tail saved nothing at K=1
+    # (docs/EVALUATION.md, "The baseline with the edges, and looking past 3 km")
+    tail_m: float = 0.0
     # within the indifference band: "target" (the candidate nearest the target speed) or
     # "physics" (the cheapest by the physics seeds' spec-sheet model: a second opinion)
     band_tiebreak: str = "physics"
@@ -258,6 +266,7 @@ class GatewayConfig:
         _check(10_000 <= p.pcc_mass_kg <= 60_000, "planner.pcc_mass_kg", "10000..60000 kg",
                p.pcc_mass_kg)
         _check(0 < p.v_d <= 10, "planner.v_d", "0 < v_d <= 10 m/s", p.v_d)
+        _check(0 <= p.tail_m <= 20_000, "planner.tail_m", "0..20000 m", p.tail_m)
         _check(0 <= p.over_mps <= 10, "planner.over_mps", "0..10 m/s", p.over_mps)
         _check(0 <= p.indifference < 0.2, "planner.indifference", "0 <= x < 0.2",
                p.indifference)

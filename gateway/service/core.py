@@ -51,7 +51,7 @@ from gateway.control.supervisor import (
     SupState,
 )
 from gateway.errors import EncodeError
-from gateway.features import DS, L_H
+from gateway.features import DS, L_F, L_H
 from gateway.j1939 import pgns
 from gateway.j1939.address_claim import CLAIM_WAIT_S, AddressClaimer, Name
 from gateway.j1939.decode import DecodedMessage, FrameDecoder
@@ -270,6 +270,12 @@ def planner_from_config(config: GatewayConfig, predictor: Predictor,
 def supervisor_config(config: GatewayConfig) -> SupervisorConfig:
     return replace(SupervisorConfig.from_gateway(config),
                    plan_timeout_s=float(config.planner.max_plan_age_s))
+
+
+def lookahead_points(config: GatewayConfig) -> int:
+    """End points of the look-ahead a planning request carries: the plan's ``L_F`` and
+    the DP planners' tail beyond it (``planner.tail_m``)."""
+    return L_F + round(float(config.planner.tail_m) / DS)
 
 
 def compute_plan(planner: Any, req: PlanRequest, clock: Callable[[], float] | None = None
@@ -532,8 +538,9 @@ class GatewayCore:
         self._request_seq += 1
         la = la_next = None
         if self.tracker is not None:
-            la = self.tracker.lookahead(s_now)
-            la_next = self.tracker.lookahead(s_now + DS)
+            n = lookahead_points(self.config)
+            la = self.tracker.lookahead(s_now, n)
+            la_next = self.tracker.lookahead(s_now + DS, n)
         req = PlanRequest(self._plan_due, s_now, self._planning_speed(s_now),
                           self.config.planner.target_speed_mps, self._planning_history(),
                           self._request_seq, la, self.bus_mass_kg(self._plan_due), la_next)

@@ -24,6 +24,7 @@ from gateway.plan.pcc import (
     PccVehicleModel,
     build_planner,
     estimate_mass,
+    head_plan,
     plan_pcc,
 )
 from gateway.plan.road import Route, RouteTracker
@@ -273,6 +274,49 @@ def test_build_planner_from_gateway_config() -> None:
     edged = build_planner(replace(cfg, planner=replace(cfg.planner, pcc_grid_edges=True)),
                           _tracker())
     assert edged.config.grid_edges is True
+    # the look-ahead beyond the plan (planner.tail_m), off unless told
+    assert pl.config.tail_m == 0.0 and pl.config.n_points == L_F
+    tailed = build_planner(replace(cfg, planner=replace(cfg.planner, tail_m=3000.0)),
+                           _tracker())
+    assert tailed.config.tail_m == 3000.0 and tailed.config.n_points == 2 * L_F
+
+
+@pytest.mark.parametrize(("tail_grade", "sign"), [(-0.04, -1.0), (0.03, 1.0)])
+def test_tail_prices_the_end_speed_by_the_road_after_the_plan(tail_grade, sign) -> None:
+    """A steep descent just past the 3 km: the DP that sees it ends the plan slower (the
+    descent gives the speed back for nothing); a climb there: faster (momentum is worth
+    more than the kinetic energy's fuel equivalent when the climb would pull it down)."""
+    n = L_F
+    theta = slopes(np.r_[np.zeros(n), np.full(20, tail_grade), np.zeros(n - 20)])
+    cfg = replace(CFG, cost="time")
+    plain = plan_pcc(MODEL, cfg, theta[:n], 22.0, 22.0)
+    tailed = plan_pcc(MODEL, replace(cfg, tail_m=3000.0), theta, 22.0, 22.0)
+    assert tailed.v.shape == (2 * n,)
+    head = head_plan(tailed, n)
+    assert head.v.shape == head.T.shape == head.s.shape == head.f.shape == (n,)
+    assert head.info["horizon_points"] == 2 * n and head.s_end == pytest.approx(n * DS)
+    assert sign * (head.v[-1] - plain.v[-1]) > 0.3
+    # a flat tail changes little: the plan still holds the target
+    flat = head_plan(plan_pcc(MODEL, replace(cfg, tail_m=3000.0), np.zeros(2 * n), 22.0,
+                              22.0), n)
+    assert np.all(np.abs(flat.v[:45] - 22.0) < 0.35)
+
+
+def test_planner_with_a_tail_reads_the_longer_lookahead_and_plans_the_plan_only() -> None:
+    tr = _tracker(12_000.0)
+    cfg = replace(CFG, cost="time", tail_m=2000.0)
+    pl = PccPlanner(MODEL, tr, config=cfg, v_target=21.0)
+    plan = pl.plan(0.0, None, 21.0, s_now=1000.0)
+    assert plan.v.shape == (L_F,) and plan.info["horizon_points"] == L_F + 40
+    # the same from a request's look-ahead, and one drawn for the plan alone still plans
+    same = pl.plan(0.0, None, 21.0, s_now=1000.0, lookahead=tr.lookahead(1000.0, L_F + 40))
+    np.testing.assert_array_equal(same.v, plan.v)
+    short = pl.plan(0.0, None, 21.0, s_now=1000.0, lookahead=tr.lookahead(1000.0))
+    assert short.v.shape == (L_F,) and "horizon_points" not in short.info
+    with pytest.raises(PlanningError, match="look-ahead has 30 points"):
+        pl.plan(0.0, None, 21.0, s_now=1000.0, lookahead=tr.lookahead(1000.0, 30))
+    with pytest.raises(ValueError):
+        PccConfig(tail_m=-1.0)
 
 
 def test_invalid_model_rejected() -> None:

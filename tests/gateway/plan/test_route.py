@@ -96,3 +96,22 @@ def test_route_validation():
         Route.from_arrays([0, 1], [0, np.nan])
     with pytest.raises(InputFormatError):
         Route.from_arrays([0, 1], [0, 1], speed_limit=[0, 10])
+
+
+def test_lookahead_head_is_the_first_points_with_their_state():
+    tr = RouteTracker(hill_route())
+    long = tr.lookahead(4000.0, 120)
+    head = long.head(60)
+    short = tr.lookahead(4000.0)
+    for a, b in ((head.s, short.s), (head.z, short.z), (head.theta, short.theta),
+                 (head.v_limit, short.v_limit)):
+        np.testing.assert_array_equal(a, b)
+    assert head.state is RouteState.ON_ROUTE and head.n_on_route == 60
+    assert long.head(120) is long and long.head(200) is long
+    # the long one runs past the end, its first 60 points do not
+    near = tr.lookahead(5500.0, 120)
+    assert near.state is RouteState.NEAR_END and near.n_on_route == 90
+    assert near.head(60).state is RouteState.ON_ROUTE and near.head(60).complete
+    assert tr.lookahead(9000.0, 120).head(60).state is RouteState.NEAR_END
+    past = tr.lookahead(10_050.0, 120).head(60)
+    assert past.state is RouteState.PAST_END and past.theta.shape == (60,)

@@ -406,3 +406,18 @@ def test_a_failing_prepare_never_reaches_the_gateway(road):
     assert not prepare_next(Broken(), PlanOutcome(req, plan, None))  # type: ignore[arg-type]
     assert not prepare_next(object(), PlanOutcome(req, plan, None))  # type: ignore[arg-type]
     assert not prepare_next(Broken(), PlanOutcome(req, None, "failed"))
+
+
+def test_requests_carry_the_tail_the_configuration_asks_for(params, road):
+    """planner.tail_m: every request's look-ahead runs that far beyond the plan's 3 km
+    (the DP planners' tail); the neural planner plans on its first L_F points."""
+    from gateway.features import L_F
+
+    core = make_core(road, **{"planner.tail_m": 1000.0})
+    seen = _spy_requests(core)
+    res = run_closed_loop(make_rig(params, road), core, distance_m=1200)
+    assert seen and res.plans > 0
+    for req, *_ in seen:
+        assert req.lookahead.theta.shape == (L_F + 20,)
+        assert req.lookahead_next.theta.shape == (L_F + 20,)
+    assert core.plan_current is not None and core.plan_current.v.shape == (L_F,)
