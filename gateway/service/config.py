@@ -156,9 +156,12 @@ class PlannerConfig:
     # 10, 12 and 15 (docs/EVALUATION.md, "The planning step as the gateway runs it")
     x: int = 10
     v_d: float = 2.0  # speed bound half-width at anchors 1 and 2 [m/s]
-    # candidates go at most this far above the target [m/s]: the truck's downhill speed
-    # control brakes with the retarder above set + 5 km/h (1.39 m/s), which wastes the
-    # energy and makes the supervisor hand back; 3.0 = the symmetric window of the paper
+    # the sampled candidates go at most this far above the target [m/s]: the truck's
+    # downhill speed control brakes with the retarder above set + 5 km/h (1.39 m/s),
+    # which wastes the energy and makes the supervisor hand back; 3.0 = the symmetric
+    # window of the paper. The physics seeds' and the PCC baseline's DP keep their own
+    # 1.3 (gateway.plan.pcc.PccConfig.over_mps, not this key). 1.1 (the lines alone)
+    # measured at K=1 only: docs/EVALUATION.md, "A wider margin to the retarder"
     over_mps: float = 1.3
     # plan from where the last plan said the truck should be (its speed at the present
     # distance) while the measured speed is within this of it, so a lag becomes a tracking
