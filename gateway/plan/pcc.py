@@ -391,7 +391,7 @@ class PccPlanner(PhysicsPlanner):
         p, lim = config.planner, config.limits
         under = min(float(under_mps), float(lim.speed_window_mps) - WINDOW_MARGIN_MPS)
         cfg = PccConfig(w1=float(p.w_fuel), w2=float(p.w_speed), cost=str(p.cost),
-                        under_mps=max(under, 0.1),
+                        under_mps=max(under, 0.1), over_mps=float(p.dp_over_mps),
                         v_min=float(lim.min_speed_mps) + 0.2,
                         v_max=float(lim.max_speed_mps) - 0.2,
                         grid_edges=bool(p.pcc_grid_edges), tail_m=float(p.tail_m))

@@ -159,10 +159,14 @@ class PlannerConfig:
     # the sampled candidates go at most this far above the target [m/s]: the truck's
     # downhill speed control brakes with the retarder above set + 5 km/h (1.39 m/s),
     # which wastes the energy and makes the supervisor hand back; 3.0 = the symmetric
-    # window of the paper. The physics seeds' and the PCC baseline's DP keep their own
-    # 1.3 (gateway.plan.pcc.PccConfig.over_mps, not this key). 1.1 (the lines alone)
-    # measured at K=1 only: docs/EVALUATION.md, "A wider margin to the retarder"
+    # window of the paper. The physics seeds' and the PCC baseline's DP have their own,
+    # dp_over_mps. 1.1 (the lines alone) measured at K=1 only: docs/EVALUATION.md, "A
+    # wider margin to the retarder"
     over_mps: float = 1.3
+    # the same margin for the DP planners [m/s]: the physics seeds' DP and the PCC
+    # baseline's (npc run --planner pcc; Table II's pcc and pcc_truth), both built by
+    # gateway.plan.pcc.PccPlanner.from_gateway_config
+    dp_over_mps: float = 1.3
     # plan from where the last plan said the truck should be (its speed at the present
     # distance) while the measured speed is within this of it, so a lag becomes a tracking
     # error the controller closes instead of the start of a new, lower plan; 0 = always
@@ -271,6 +275,7 @@ class GatewayConfig:
         _check(0 < p.v_d <= 10, "planner.v_d", "0 < v_d <= 10 m/s", p.v_d)
         _check(0 <= p.tail_m <= 20_000, "planner.tail_m", "0..20000 m", p.tail_m)
         _check(0 <= p.over_mps <= 10, "planner.over_mps", "0..10 m/s", p.over_mps)
+        _check(0 <= p.dp_over_mps <= 10, "planner.dp_over_mps", "0..10 m/s", p.dp_over_mps)
         _check(0 <= p.indifference < 0.2, "planner.indifference", "0 <= x < 0.2",
                p.indifference)
         _check(0 <= p.time_price < 1.0, "planner.time_price", "0 <= x < 1 L/s", p.time_price)

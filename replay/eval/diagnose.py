@@ -19,9 +19,10 @@ asks, at each:
 - **family gap**: the truly best candidate minus the best 3 km plan of a DP with the true
   model from the same speed (``gateway.plan.pcc.plan_pcc`` on ``TrueDriveline``, no
   smoothness penalty), priced the same way: what the candidate family costs. The DP
-  searches what candidates may drive (``bound_config``): up to ``planner.over_mps`` above
-  the target (beyond it the truck's downhill speed control brakes, which the 50 m model
-  does not know, so a wider DP would bound profiles nobody can drive), down to
+  searches what candidates may drive (``bound_config``): up to ``planner.over_mps`` (the
+  seeds' ``planner.dp_over_mps`` where larger) above the target (beyond it the truck's
+  downhill speed control brakes, which the 50 m model does not know, so a wider DP would
+  bound profiles nobody can drive), down to
   ``BOUND_MARGIN_MPS`` inside the supervisor's window below it (a plan at the window's
   edge disengages at the first tracking error), and any torque between the drag curve
   and full load (no smallest fired torque: the candidates have none). Split into
@@ -431,7 +432,8 @@ def bound_config(config: Any, n_speeds: int = BOUND_SPEEDS,
                  margin_mps: float = BOUND_MARGIN_MPS) -> Any:
     """The family gap's DP (``gateway.plan.pcc.PccConfig``): the drivable speed window
     (``margin_mps`` inside the supervisor's ``limits.speed_window_mps`` below the target,
-    ``planner.over_mps`` above it, inside the absolute limits) on a fine grid that holds
+    ``planner.over_mps`` or ``planner.dp_over_mps``, the larger, above it, inside the
+    absolute limits) on a fine grid that holds
     the window's edges, with no smoothness penalty and long moves: its plan bounds what
     any family of drivable candidates could reach."""
     from gateway.plan.pcc import PccConfig
@@ -439,7 +441,7 @@ def bound_config(config: Any, n_speeds: int = BOUND_SPEEDS,
     p, lim = config.planner, config.limits
     under = max(float(lim.speed_window_mps) - float(margin_mps), 0.1)
     return PccConfig(w1=p.w_fuel, w2=p.w_speed, accel_penalty=0.0,
-                     under_mps=under, over_mps=float(p.over_mps),
+                     under_mps=under, over_mps=max(float(p.over_mps), float(p.dp_over_mps)),
                      v_min=float(lim.min_speed_mps), v_max=float(lim.max_speed_mps),
                      n_speeds=n_speeds, n_multipliers=32, max_dv=1.5, grid_edges=True)
 

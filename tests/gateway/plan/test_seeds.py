@@ -602,3 +602,22 @@ def test_the_gateway_draws_seeds_on_a_grid_with_the_window_edges_when_told_to():
         vg = member_problem(seeds.model, seeds.dp, np.zeros(L_F), vt, vt, anchored=True)[2].v_grid
         on_grid = [bool(np.min(np.abs(vg - x)) < 1e-9) for x in (lo, hi)]
         assert on_grid == [value, value]
+
+
+def test_the_dp_margin_above_the_target_reaches_the_seeds_and_the_pcc_baseline():
+    """planner.dp_over_mps is the seeds' and PCC's window top; planner.over_mps the
+    sampled lines' alone (the two are separate keys, both 1.3 by default)."""
+    from gateway.plan.pcc import build_planner
+    from gateway.service.core import planner_from_config
+
+    default = load_config(None, {})
+    assert default.planner.dp_over_mps == default.planner.over_mps == 1.3
+    for over, dp_over in ((1.3, 1.3), (1.1, 1.3), (1.3, 1.0)):
+        cfg = load_config(None, {"planner.over_mps": over, "planner.dp_over_mps": dp_over})
+        planner = planner_from_config(cfg, PhysicsTestDoublePredictor(), None)
+        assert planner.seeds is not None
+        assert planner.seeds.dp.window(21.0)[1] == pytest.approx(21.0 + dp_over)
+        assert planner.future_sampler.config.over_mps == over
+        assert build_planner(cfg, None).config.window(21.0)[1] == pytest.approx(21.0 + dp_over)
+    with pytest.raises(Exception, match="dp_over_mps"):
+        load_config(None, {"planner.dp_over_mps": -0.5})

@@ -123,9 +123,13 @@ def test_the_family_gap_bound_searches_what_candidates_may_do_and_no_more():
     the bound's window stops there; below, it reaches the supervisor's window."""
     from gateway.service.config import load_config
 
-    config = load_config(None, {"planner.over_mps": 1.1, "limits.speed_window_mps": 2.5})
+    config = load_config(None, {"planner.over_mps": 1.1, "planner.dp_over_mps": 1.1,
+                                "limits.speed_window_mps": 2.5})
     cfg = dg.bound_config(config)
     assert cfg.window(21.0) == pytest.approx((21.0 - 2.5 + dg.BOUND_MARGIN_MPS, 22.1))
+    # the seeds may ride higher than the sampled lines: the bound goes where they go
+    lines_only = load_config(None, {"planner.over_mps": 1.1})
+    assert dg.bound_config(lines_only).window(21.0)[1] == pytest.approx(22.3)
     assert dg.bound_config(config, margin_mps=0.0).window(21.0)[0] == pytest.approx(18.5)
     assert cfg.accel_penalty == 0.0 and cfg.max_dv >= 1.0
     assert cfg.window(24.5)[1] == pytest.approx(config.limits.max_speed_mps)
