@@ -160,8 +160,9 @@ class PlannerConfig:
     # downhill speed control brakes with the retarder above set + 5 km/h (1.39 m/s),
     # which wastes the energy and makes the supervisor hand back; 3.0 = the symmetric
     # window of the paper. The physics seeds' and the PCC baseline's DP have their own,
-    # dp_over_mps. 1.1 (the lines alone) measured at K=1 only: docs/EVALUATION.md, "A
-    # wider margin to the retarder"
+    # dp_over_mps. 1.1 (the lines alone): 0.08 / 0.13 % below PCC's cost at K=1 / K=0
+    # (0.03 / 0.10 at 1.3), not shipped until PCC is measured at the same margin
+    # (docs/EVALUATION.md, "A wider margin to the retarder")
     over_mps: float = 1.3
     # the same margin for the DP planners [m/s]: the physics seeds' DP and the PCC
     # baseline's (npc run --planner pcc; Table II's pcc and pcc_truth), both built by
