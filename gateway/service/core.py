@@ -274,7 +274,9 @@ def supervisor_config(config: GatewayConfig) -> SupervisorConfig:
 
 def lookahead_points(config: GatewayConfig) -> int:
     """End points of the look-ahead a planning request carries: the plan's ``L_F`` and
-    the DP planners' tail beyond it (``planner.tail_m``)."""
+    the PCC planner's tail beyond it (``planner.tail_m``; drawn whichever planner runs,
+    since an evaluation hands the core its planner, and every other planner takes the
+    first ``L_F``: ``LookAhead.head``). Its DP's own count is ``PccConfig.n_points``."""
     return L_F + round(float(config.planner.tail_m) / DS)
 
 

@@ -607,6 +607,7 @@ def test_the_gateway_draws_seeds_on_a_grid_with_the_window_edges_when_told_to():
 def test_the_dp_margin_above_the_target_reaches_the_seeds_and_the_pcc_baseline():
     """planner.dp_over_mps is the seeds' and PCC's window top; planner.over_mps the
     sampled lines' alone (the two are separate keys, both 1.3 by default)."""
+    from gateway.errors import ConfigError
     from gateway.plan.pcc import build_planner
     from gateway.service.core import planner_from_config
 
@@ -619,5 +620,5 @@ def test_the_dp_margin_above_the_target_reaches_the_seeds_and_the_pcc_baseline()
         assert planner.seeds.dp.window(21.0)[1] == pytest.approx(21.0 + dp_over)
         assert planner.future_sampler.config.over_mps == over
         assert build_planner(cfg, None).config.window(21.0)[1] == pytest.approx(21.0 + dp_over)
-    with pytest.raises(Exception, match="dp_over_mps"):
+    with pytest.raises(ConfigError, match="dp_over_mps"):
         load_config(None, {"planner.dp_over_mps": -0.5})

@@ -410,7 +410,7 @@ def test_a_failing_prepare_never_reaches_the_gateway(road):
 
 def test_requests_carry_the_tail_the_configuration_asks_for(params, road):
     """planner.tail_m: every request's look-ahead runs that far beyond the plan's 3 km
-    (the DP planners' tail); the neural planner plans on its first L_F points."""
+    (the PCC planner's tail); the neural planner plans on its first L_F points."""
     from gateway.features import L_F
 
     core = make_core(road, **{"planner.tail_m": 1000.0})
